@@ -63,7 +63,7 @@ class PluginInfo:
     @property
     def source(self) -> str:
         """Human-readable source used in errors: ``package (name)``."""
-        return f"{self.package} ({self.name})"
+        return self.name if self.package == self.name else f"{self.package} ({self.name})"
 
 
 @dataclass(frozen=True)
@@ -247,9 +247,7 @@ class PluginManager:
                     continue
                 for name, target, meta in pending:
                     try:
-                        reg.register(
-                            name, target, source=info.source, package=info.package, **meta
-                        )
+                        reg.register(name, target, source=info.source, package=info.package, **meta)
                     except DuplicatePluginError as exc:
                         reg.mark_conflict(exc)
                         self._hook_problems.append(
@@ -266,7 +264,7 @@ class PluginManager:
     # ---------------------------------------------------------------- queries
     @property
     def registries(self) -> dict[str, Registry[Any]]:
-        """kind -> Registry, built on first use and cached until plugins change."""
+        """Every kind's Registry, built on first use and cached until plugins change."""
         if self._registries is None:
             self._registries = self._build_registries()
         return self._registries

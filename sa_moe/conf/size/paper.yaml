@@ -1,0 +1,8 @@
+# size=paper: the paper's experts, loaded from LOCAL save_pretrained directories (never a hub).
+# Pass them on the command line, e.g.
+#   sa-moe describe experiment=ellsa size=paper paths.speech_llm=/ckpt/Llama-3.1-8B-Instruct \
+#       paths.univla_libero=/ckpt/UniVLA-LIBERO
+# A missing or wrong path is an error naming the expert, the `paths.` key and what belongs there.
+name: paper
+dtype: bfloat16
+models: {}

@@ -1,0 +1,62 @@
+# size=tiny: random-init experts small enough for CPU tests (built with sa_moe.model.Expert.from_config).
+# Every checkpoint "source" an expert config names (expert/*.yaml: `source:`) has a HF config here.
+# SA-MoE joins experts whose attention geometry matches: same layers, heads, KV heads, head_dim;
+# hidden and MLP sizes may differ (as pi0 joins a 2048- and a 1024-wide expert).
+name: tiny
+dtype: float32
+models:
+  # Llama-3.1-8B-Instruct, shrunk: Llama-3.1 RoPE scaling kept (theta 5e5, llama3 rope_type).
+  speech_llm:
+    model_type: llama
+    seed: 1
+    vocab_size: 2048
+    hidden_size: 64
+    intermediate_size: 160
+    num_hidden_layers: 2
+    num_attention_heads: 4
+    num_key_value_heads: 2
+    head_dim: 16
+    max_position_embeddings: 131072
+    rope_parameters:
+      rope_type: llama3
+      rope_theta: 500000.0
+      factor: 8.0
+      low_freq_factor: 1.0
+      high_freq_factor: 4.0
+      original_max_position_embeddings: 8192
+    rms_norm_eps: 1.0e-5
+    tie_word_embeddings: false
+  # UniVLA (Emu3-Base text model), shrunk: Llama architecture, rope_theta 1e6, a wider hidden size.
+  univla_libero:
+    model_type: llama
+    seed: 2
+    vocab_size: 4096
+    hidden_size: 96
+    intermediate_size: 256
+    num_hidden_layers: 2
+    num_attention_heads: 4
+    num_key_value_heads: 2
+    head_dim: 16
+    max_position_embeddings: 9216
+    rope_parameters:
+      rope_type: default
+      rope_theta: 1000000.0
+    rms_norm_eps: 1.0e-5
+    tie_word_embeddings: false
+  # The CALVIN-specific UniVLA: same architecture as univla_libero, other weights.
+  univla_calvin:
+    model_type: llama
+    seed: 3
+    vocab_size: 4096
+    hidden_size: 96
+    intermediate_size: 256
+    num_hidden_layers: 2
+    num_attention_heads: 4
+    num_key_value_heads: 2
+    head_dim: 16
+    max_position_embeddings: 9216
+    rope_parameters:
+      rope_type: default
+      rope_theta: 1000000.0
+    rms_norm_eps: 1.0e-5
+    tie_word_embeddings: false
