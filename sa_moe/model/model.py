@@ -1,0 +1,271 @@
+"""SAMoE: N experts joined by one self-attention at every layer (Self-Attention Mixture-of-Experts)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .attention import Routing, joint_layer
+from .cache import UnifiedKVCache
+from .expert import Expert, Geometry
+
+IGNORE_INDEX = -100
+
+
+class ExpertGeometryError(ValueError):
+    """Experts whose attention geometry differs cannot share one attention."""
+
+
+@dataclass
+class SAMoEOutput:
+    """Per-expert outputs, each in row-major (b, t) order of that expert's positions.
+
+    logits[e]: [N_e, vocab_e] (empty [0, vocab_e] when return_logits=False);
+    hidden_states[e]: [N_e, hidden_e] after expert e's final norm;
+    index[e]: LongTensor [N_e], flat positions (b * T + t) of those rows; loss: scalar or None.
+    """
+
+    logits: list[torch.Tensor]
+    hidden_states: list[torch.Tensor]
+    index: list[torch.Tensor]
+    loss: torch.Tensor | None = None
+    shape: tuple[int, int] = field(default=(0, 0))
+
+    def logits_at(self, b: int, t: int, expert: int) -> torch.Tensor:
+        """Logits [vocab_e] of position (b, t), which must be routed to ``expert``."""
+        flat = b * self.shape[1] + t
+        hit = (self.index[expert] == flat).nonzero()
+        if hit.numel() == 0:
+            raise IndexError(f"position ({b}, {t}) is not routed to expert {expert}")
+        return self.logits[expert][hit[0, 0]]
+
+
+class SAMoE(nn.Module):
+    """Experts of one attention geometry joined by a shared attention at every layer.
+
+    ``forward`` takes one token stream with a route id per token; each expert processes only its
+    own tokens. See ``forward`` for the tensor contract.
+    """
+
+    def __init__(self, experts: Sequence[Expert]) -> None:
+        super().__init__()
+        if not experts:
+            raise ValueError("SAMoE needs at least one expert")
+        names = [e.name for e in experts]
+        if len(set(names)) != len(names):
+            raise ValueError(f"SAMoE: expert names must be unique, got {names}")
+        ref = experts[0]
+        for other in experts[1:]:
+            for fld in Geometry.__dataclass_fields__:
+                a, b = getattr(ref.geometry, fld), getattr(other.geometry, fld)
+                if a != b:
+                    raise ExpertGeometryError(
+                        f"experts {ref.name!r} and {other.name!r} differ in {fld} ({a} vs {b}); "
+                        "SA-MoE joins experts whose attention geometry (layers, attention heads, "
+                        "KV heads, head size) matches; hidden and MLP sizes may differ"
+                    )
+        self.experts = nn.ModuleList(experts)
+        self.geometry = ref.geometry
+
+    # ---- helpers ------------------------------------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return [e.name for e in self.experts]
+
+    def expert_index(self, name: str) -> int:
+        """Index of the expert called ``name``."""
+        if name not in self.names:
+            raise KeyError(f"no expert {name!r}; experts: {self.names}")
+        return self.names.index(name)
+
+    def new_cache(self, batch_size: int = 1, capacity: int = 256) -> UnifiedKVCache:
+        """An empty UnifiedKVCache matching this model's geometry, dtype and device."""
+        p = next(self.parameters())
+        g = self.geometry
+        return UnifiedKVCache(
+            g.num_hidden_layers,
+            batch_size,
+            g.num_key_value_heads,
+            g.head_dim,
+            dtype=p.dtype,
+            device=p.device,
+            capacity=capacity,
+        )
+
+    # ---- forward ------------------------------------------------------------------------------
+    def forward(
+        self,
+        input_ids: torch.Tensor,
+        expert_ids: torch.Tensor,
+        position_ids: torch.Tensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        *,
+        embed_mask: torch.Tensor | None = None,
+        embeds: dict[int, torch.Tensor] | None = None,
+        attn_mask: torch.Tensor | None = None,
+        cache: UnifiedKVCache | None = None,
+        update_cache: bool = True,
+        block_ids: torch.Tensor | None = None,
+        segment_ids: torch.Tensor | None = None,
+        labels: torch.Tensor | None = None,
+        return_logits: bool = True,
+    ) -> SAMoEOutput:
+        """Run the joined experts over one interleaved sequence.
+
+        input_ids, expert_ids: LongTensor [B, T] (ids in the routed expert's vocabulary).
+        position_ids: [B, T] shared token index (default: arange(T), after the cache's
+        ``next_position`` when a cache is given). attention_mask: [B, T], 1 = real, 0 = padding.
+        embed_mask: bool [B, T], True where the input vector is precomputed; embeds[e]:
+        [M_e, hidden_e] vectors for expert e's embed_mask positions in row-major order (their
+        input_ids are ignored). attn_mask: bool [B, T, T] extra restriction among the new tokens
+        (True = may attend), combined with causality. cache: a UnifiedKVCache to attend to and
+        (unless ``update_cache=False`` or the cache is frozen) append to; block_ids/segment_ids
+        [B, T] are stored as row metadata. labels: [B, T] targets aligned with the logits (the
+        target of the logits at (b, t), in expert_ids[b, t]'s vocabulary; -100 = ignore).
+        """
+        if input_ids.shape != expert_ids.shape or input_ids.dim() != 2:
+            raise ValueError(
+                f"input_ids and expert_ids must both be [B, T], got {tuple(input_ids.shape)} and "
+                f"{tuple(expert_ids.shape)}"
+            )
+        n_exp = len(self.experts)
+        if expert_ids.numel() and (expert_ids.min() < 0 or expert_ids.max() >= n_exp):
+            raise ValueError(
+                f"expert_ids must lie in [0, {n_exp}) for experts {self.names}, got values in "
+                f"[{int(expert_ids.min())}, {int(expert_ids.max())}]"
+            )
+        bsz, seq = input_ids.shape
+        dev = input_ids.device
+        if position_ids is None:
+            position_ids = torch.arange(seq, device=dev).expand(bsz, seq)
+            if cache is not None:
+                position_ids = position_ids + cache.next_position[:, None]
+        routing = Routing.build(expert_ids, n_exp)
+        flat_ids = input_ids.reshape(-1)
+        flat_pos = position_ids.reshape(-1)
+
+        hidden, rope = [], []
+        for e, (expert, idx) in enumerate(zip(self.experts, routing.index, strict=True)):
+            ids_e = flat_ids.index_select(0, idx)
+            emb_e = None if embed_mask is None else embed_mask.reshape(-1).index_select(0, idx)
+            bad = (ids_e < 0) | (ids_e >= expert.vocab_size)
+            if emb_e is not None:
+                bad = bad & ~emb_e
+                ids_e = ids_e.masked_fill(emb_e, 0)
+            if bool(bad.any()):
+                raise ValueError(
+                    f"expert {expert.name!r}: input ids {ids_e[bad][:5].tolist()} outside its "
+                    f"vocabulary [0, {expert.vocab_size}); route each token to the expert whose "
+                    "vocabulary it uses"
+                )
+            h = expert.embed_tokens(ids_e)
+            if emb_e is not None:
+                h = self._insert_embeds(h, e, emb_e, embeds)
+            hidden.append(h)
+            cos, sin = expert.rotary(h, flat_pos.index_select(0, idx)[None])
+            rope.append((cos[0, :, None].to(h.dtype), sin[0, :, None].to(h.dtype)))
+
+        valid = (
+            torch.ones(bsz, seq, dtype=torch.bool, device=dev)
+            if attention_mask is None
+            else attention_mask.bool()
+        )
+        mask = self._mask(valid, attn_mask, cache)
+        write = cache is not None and update_cache and not cache.read_only
+        dropout = float(getattr(self.experts[0].config, "attention_dropout", 0.0) or 0.0)
+        dropout = dropout if self.training else 0.0
+        for li in range(self.geometry.num_hidden_layers):
+            hidden = joint_layer(
+                [e.layers[li] for e in self.experts],
+                hidden,
+                rope,
+                routing,
+                bsz,
+                seq,
+                mask,
+                layer_idx=li,
+                cache=cache,
+                write_cache=write,
+                dropout=dropout,
+            )
+        if write:
+            cache.commit(position_ids, expert_ids, valid, block_ids, segment_ids)
+
+        hidden = [e.norm(h) for e, h in zip(self.experts, hidden, strict=True)]
+        logits = [
+            e.lm_head(h) if return_logits else h.new_zeros(0, e.vocab_size)
+            for e, h in zip(self.experts, hidden, strict=True)
+        ]
+        out = SAMoEOutput(logits, hidden, routing.index, shape=(bsz, seq))
+        if labels is not None:
+            out.loss = self.loss(out, labels)
+        return out
+
+    @staticmethod
+    def _insert_embeds(
+        h: torch.Tensor, e: int, where: torch.Tensor, embeds: dict[int, torch.Tensor] | None
+    ) -> torch.Tensor:
+        m = int(where.sum())
+        if m == 0:
+            return h
+        vec = (embeds or {}).get(e)
+        if vec is None or vec.shape != (m, h.shape[1]):
+            got = None if vec is None else tuple(vec.shape)
+            raise ValueError(
+                f"embeds[{e}] must be [{m}, {h.shape[1]}] (one vector per embed_mask position "
+                f"routed to expert {e}, in row-major order), got {got}"
+            )
+        if not torch.isfinite(vec).all():
+            raise ValueError(f"embeds[{e}] contains NaN or inf; check the encoder/adapter output")
+        return h.masked_scatter(where[:, None], vec.to(h.dtype))
+
+    @staticmethod
+    def _mask(
+        valid: torch.Tensor, attn_mask: torch.Tensor | None, cache: UnifiedKVCache | None
+    ) -> torch.Tensor | None:
+        """bool [B, 1, T, len(cache) + T] (True = attend), or None for plain causal attention."""
+        bsz, seq = valid.shape
+        cached = cache is not None and len(cache) > 0
+        if not cached and attn_mask is None and bool(valid.all()):
+            return None
+        causal = torch.ones(seq, seq, dtype=torch.bool, device=valid.device).tril()
+        new = causal[None] & valid[:, None, :]
+        if attn_mask is not None:
+            new = new & attn_mask.bool()
+        # a padding query attends to itself only, so its softmax row stays finite
+        new = new | torch.eye(seq, dtype=torch.bool, device=valid.device)[None] & ~valid[:, :, None]
+        if cached:
+            old = cache.meta.valid[:, None, :].expand(bsz, seq, len(cache))
+            new = torch.cat([old, new], 2)
+        return new[:, None]
+
+    # ---- training -----------------------------------------------------------------------------
+    def loss(self, out: SAMoEOutput, labels: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of every expert on the positions it predicts, averaged over all valid
+        targets. labels: [B, T] aligned with the logits, -100 = ignore."""
+        flat = labels.reshape(-1)
+        total = flat.new_zeros((), dtype=torch.float32)
+        count = 0
+        for e, (expert, idx) in enumerate(zip(self.experts, out.index, strict=True)):
+            lab = flat.index_select(0, idx)
+            keep = lab != IGNORE_INDEX
+            n = int(keep.sum())
+            if n == 0:
+                continue
+            bad = lab[keep]
+            if bad.min() < 0 or bad.max() >= expert.vocab_size:
+                raise ValueError(
+                    f"labels for expert {expert.name!r} outside its vocabulary "
+                    f"[0, {expert.vocab_size}): {bad[(bad < 0) | (bad >= expert.vocab_size)][:5].tolist()}"
+                )
+            logits = out.logits[e]
+            logits = logits[keep] if logits.shape[0] == idx.numel() else expert.lm_head(
+                out.hidden_states[e][keep]
+            )
+            total = total + F.cross_entropy(logits.float(), lab[keep], reduction="sum")
+            count += n
+        return total / max(count, 1)
