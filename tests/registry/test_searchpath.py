@@ -1,0 +1,60 @@
+"""The Hydra SearchPathPlugin adds the config directories that plugins return."""
+
+from __future__ import annotations
+
+import pytest
+from hydra.core.plugins import Plugins
+from hydra.errors import MissingConfigException
+from hydra.plugins.search_path_plugin import SearchPathPlugin
+
+from sa_moe.conf import compose
+from sa_moe.registry.hydra_searchpath import SaMoeSearchPathPlugin, register_searchpath_plugin
+
+PLUGIN = """
+from pathlib import Path
+from sa_moe.registry import hookimpl
+
+@hookimpl
+def sa_moe_config_searchpath():
+    return [str(Path(__file__).parent / "conf")]
+"""
+
+
+def _conf_plugin(fake_dist) -> None:
+    site = fake_dist(
+        "acme-conf",
+        {"acme_conf.__init__": "", "acme_conf.plugin": PLUGIN},
+        {"acme": "acme_conf.plugin"},
+    )
+    conf = site / "acme_conf" / "conf"
+    (conf / "expert").mkdir(parents=True)
+    (conf / "experiment").mkdir()
+    (conf / "expert" / "acme_llm.yaml").write_text("source: speech_llm\ndescription: acme\n")
+    (conf / "experiment" / "acme_exp.yaml").write_text(
+        "# @package _global_\n"
+        "defaults:\n  - /expert@experts.speech: speech_llm\n  - /expert@experts.acme: acme_llm\n"
+        "name: acme_exp\nmodel:\n  experts: [speech, acme]\n"
+    )
+
+
+def test_plugin_config_dir_contributes_groups(fake_dist) -> None:
+    _conf_plugin(fake_dist)
+    cfg = compose(["experiment=acme_exp"])
+    assert cfg.name == "acme_exp"
+    assert list(cfg.model.experts) == ["speech", "acme"]
+    assert cfg.experts.acme.description == "acme"
+    # a plugin option for a built-in group, selected from the command line
+    cfg = compose(["experiment=ellsa", "expert@experts.action=acme_llm"])
+    assert cfg.experts.action.description == "acme"
+
+
+def test_without_the_plugin_its_experiment_is_missing(monkeypatch) -> None:
+    with pytest.raises(MissingConfigException, match="acme_exp"):
+        compose(["experiment=acme_exp"])
+
+
+def test_searchpath_plugin_is_discoverable_by_hydra() -> None:
+    register_searchpath_plugin()
+    register_searchpath_plugin()  # idempotent
+    found = Plugins.instance().discover(SearchPathPlugin)
+    assert found.count(SaMoeSearchPathPlugin) == 1
