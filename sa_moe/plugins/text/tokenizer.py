@@ -1,0 +1,183 @@
+"""Text tokenizers: any local Hugging Face tokenizer directory, or the embedded default.
+
+The embedded default is a byte-level BPE trained with ``tokenizers`` on the corpus shipped in
+``sa_moe/data/corpus`` and saved as a ``PreTrainedTokenizerFast`` in ``sa_moe/data/tokenizer``, so
+runtime never trains. It carries ELLSA's layout tokens as atomic special tokens; a layout with
+other names adds them through ``TextTokenizer.add_special_tokens``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+
+from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+
+from sa_moe.plugins.text.corpus import corpus_texts
+
+EOS_TOKEN = "<|endoftext|>"
+PAD_TOKEN = "<|pad|>"
+# Boundary and control tokens of ELLSA's time block (FACTS.md): prompt, speech, image, text,
+# action, and the silence token.
+LAYOUT_TOKENS = (
+    "<bop>",
+    "<eop>",
+    "<bos>",
+    "<eos>",
+    "<boi>",
+    "<eoi>",
+    "<bot>",
+    "<eot>",
+    "<boa>",
+    "<eoa>",
+    "<silence>",
+)
+DEFAULT_VOCAB_SIZE = 2048
+
+
+class TextTokenizerError(ValueError):
+    """A missing tokenizer directory, an unknown token, or bad input."""
+
+
+def default_tokenizer_dir() -> Path:
+    """Where the shipped default tokenizer lives (``sa_moe/data/tokenizer``)."""
+    return Path(str(resources.files("sa_moe") / "data" / "tokenizer"))
+
+
+class TextTokenizer:
+    """A thin wrapper over a Hugging Face tokenizer with the calls the layout needs.
+
+    ``encode(text) -> list[int]`` (no BOS/EOS added), ``decode(ids) -> str``,
+    ``add_special_tokens(tokens) -> ids``, ``token_id(token)``.
+    """
+
+    def __init__(self, hf_tokenizer) -> None:
+        self.hf = hf_tokenizer
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path) -> TextTokenizer:
+        """Load any local tokenizer directory with ``AutoTokenizer`` (never from a hub)."""
+        from transformers import AutoTokenizer
+
+        d = Path(directory)
+        if not d.is_dir():
+            raise TextTokenizerError(
+                f"TextTokenizer: {d} is not a directory; pass a local tokenizer directory "
+                "(save_pretrained output) or use TextTokenizer.default()"
+            )
+        return cls(AutoTokenizer.from_pretrained(str(d), local_files_only=True))
+
+    @classmethod
+    def default(cls) -> TextTokenizer:
+        """The embedded default: byte-level BPE trained on the shipped corpus."""
+        d = default_tokenizer_dir()
+        if not (d / "tokenizer.json").is_file():
+            raise TextTokenizerError(
+                f"TextTokenizer.default: {d}/tokenizer.json is missing; regenerate it with "
+                "`python -m sa_moe.plugins.text.build_default`"
+            )
+        return cls.from_pretrained(d)
+
+    @property
+    def vocab_size(self) -> int:
+        """Number of ids including added tokens."""
+        return len(self.hf)
+
+    @property
+    def eos_token_id(self) -> int | None:
+        """The end-of-text id (None if the tokenizer has none)."""
+        return self.hf.eos_token_id
+
+    @property
+    def pad_token_id(self) -> int | None:
+        """The padding id (None if the tokenizer has none)."""
+        return self.hf.pad_token_id
+
+    def encode(self, text: str) -> list[int]:
+        """Text -> ids, special tokens written in the text kept atomic, nothing prepended."""
+        if not isinstance(text, str):
+            raise TextTokenizerError(f"TextTokenizer.encode: expected str, got {type(text)}")
+        return list(self.hf.encode(text, add_special_tokens=False))
+
+    def decode(self, ids: Sequence[int], *, skip_special_tokens: bool = False) -> str:
+        """Ids -> text (no clean-up of spaces, so ``decode(encode(t)) == t``)."""
+        bad = [int(i) for i in ids if not 0 <= int(i) < self.vocab_size]
+        if bad:
+            raise TextTokenizerError(
+                f"TextTokenizer.decode: id {bad[0]} is outside [0, {self.vocab_size}); "
+                "decode only ids of this tokenizer"
+            )
+        return self.hf.decode(
+            list(ids), skip_special_tokens=skip_special_tokens, clean_up_tokenization_spaces=False
+        )
+
+    def add_special_tokens(self, tokens: Sequence[str]) -> list[int]:
+        """Add atomic special tokens (those already present keep their ids); returns their ids."""
+        tokens = list(tokens)
+        if any(not isinstance(t, str) or not t for t in tokens):
+            raise TextTokenizerError(
+                f"TextTokenizer.add_special_tokens: tokens must be non-empty strings, got {tokens}"
+            )
+        new = [t for t in dict.fromkeys(tokens) if t not in self.hf.get_vocab()]
+        if new:
+            self.hf.add_special_tokens(
+                {"extra_special_tokens": new}, replace_extra_special_tokens=False
+            )
+        return [self.token_id(t) for t in tokens]
+
+    def token_id(self, token: str) -> int:
+        """The id of one token (special or regular); raises if it is not a single token."""
+        vocab = self.hf.get_vocab()
+        if token not in vocab:
+            raise TextTokenizerError(
+                f"TextTokenizer: {token!r} is not a token of this tokenizer; add it with "
+                "add_special_tokens([...])"
+            )
+        return int(vocab[token])
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write the tokenizer files (``tokenizer.json``, ``tokenizer_config.json``)."""
+        self.hf.save_pretrained(str(directory))
+        return Path(directory)
+
+
+def train_default_text_tokenizer(
+    output_dir: str | Path | None = None,
+    *,
+    vocab_size: int = DEFAULT_VOCAB_SIZE,
+    special_tokens: Sequence[str] = LAYOUT_TOKENS,
+    texts: Sequence[str] | None = None,
+) -> TextTokenizer:
+    """Train a byte-level BPE on the shipped corpus (or ``texts``) as a PreTrainedTokenizerFast.
+
+    Special tokens: ``<|endoftext|>`` (eos), ``<|pad|>``, then ``special_tokens``, all atomic.
+
+    Ids 0..K-1 are the special tokens in that order, then the 256 byte symbols, then merges.
+    Writes the files to output_dir when given.
+    """
+    from transformers import PreTrainedTokenizerFast
+
+    specials = list(dict.fromkeys([EOS_TOKEN, PAD_TOKEN, *special_tokens]))
+    bpe = Tokenizer(models.BPE())
+    bpe.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    bpe.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        min_frequency=2,
+        special_tokens=specials,
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    bpe.train_from_iterator(list(texts) if texts is not None else corpus_texts(), trainer=trainer)
+    hf = PreTrainedTokenizerFast(
+        tokenizer_object=bpe,
+        eos_token=EOS_TOKEN,
+        pad_token=PAD_TOKEN,
+        extra_special_tokens=[t for t in specials if t not in (EOS_TOKEN, PAD_TOKEN)],
+        clean_up_tokenization_spaces=False,
+    )
+    tok = TextTokenizer(hf)
+    if output_dir is not None:
+        tok.save_pretrained(output_dir)
+    return tok
