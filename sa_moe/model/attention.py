@@ -32,9 +32,7 @@ class Routing:
         if flat.numel() == 0 or num_experts == 1 or bool((flat == flat[0]).all()):
             only = int(flat[0]) if flat.numel() else 0
             index = [
-                torch.arange(flat.numel(), device=flat.device)
-                if e == only
-                else flat.new_zeros(0)
+                torch.arange(flat.numel(), device=flat.device) if e == only else flat.new_zeros(0)
                 for e in range(num_experts)
             ]
             return cls(index, None, [i.numel() for i in index])
@@ -61,6 +59,7 @@ class Routing:
 
 
 def rotate_half(x: torch.Tensor) -> torch.Tensor:
+    """[..., d] -> [..., d]: (x1, x2) -> (-x2, x1), the rotation RoPE pairs with sin."""
     x1, x2 = x.chunk(2, dim=-1)
     return torch.cat((-x2, x1), dim=-1)
 

@@ -196,7 +196,7 @@ class UnifiedKVCache:
             for i, t in enumerate(store):
                 t[:, :, :n] = t.index_select(2, cols)
                 store[i] = t
-        for name, t in self._meta.items():
+        for t in self._meta.values():
             t[:, :n] = t.index_select(1, cols)
         self._valid[:, :n] = valid
         self._valid[:, n:] = False

@@ -226,7 +226,17 @@ class Expert(nn.Module):
             return
         emb = self.embed_tokens.weight
         mean_in = emb.detach().mean(0, keepdim=True)
+        tied = self.lm_head.weight is emb
         self.hf_model.resize_token_embeddings(new_size, mean_resizing=False)
+        # transformers swaps `.data` of the same Parameter; autograd caches the old shape in the
+        # parameter's grad accumulator, so give the resized weights fresh Parameter objects.
+        w = self.embed_tokens.weight
+        self.embed_tokens.weight = nn.Parameter(w.detach(), requires_grad=w.requires_grad)
+        if tied:
+            self.lm_head.weight = self.embed_tokens.weight
+        else:
+            h = self.lm_head.weight
+            self.lm_head.weight = nn.Parameter(h.detach(), requires_grad=h.requires_grad)
         with torch.no_grad():
             self.embed_tokens.weight[old:] = mean_in.to(self.embed_tokens.weight.dtype)
             head = self.lm_head.weight

@@ -93,7 +93,9 @@ def set_trainable(model: nn.Module, spec: Mapping[str, Iterable[str]]) -> int:
                 p.requires_grad_(True)
         if "new_token_rows" in kinds and "embeddings" not in kinds:
             rows = torch.tensor(sorted(set(expert.added_tokens.values())), dtype=torch.long)
-            for p in {id(w): w for w in (expert.embed_tokens.weight, expert.lm_head.weight)}.values():
+            for p in {
+                id(w): w for w in (expert.embed_tokens.weight, expert.lm_head.weight)
+            }.values():
                 p.requires_grad_(True)
                 expert._row_hooks.append(p.register_hook(_row_mask_hook(rows.to(p.device))))
     return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -263,8 +263,10 @@ class SAMoE(nn.Module):
                     f"[0, {expert.vocab_size}): {bad[(bad < 0) | (bad >= expert.vocab_size)][:5].tolist()}"
                 )
             logits = out.logits[e]
-            logits = logits[keep] if logits.shape[0] == idx.numel() else expert.lm_head(
-                out.hidden_states[e][keep]
+            logits = (
+                logits[keep]
+                if logits.shape[0] == idx.numel()
+                else expert.lm_head(out.hidden_states[e][keep])
             )
             total = total + F.cross_entropy(logits.float(), lab[keep], reduction="sum")
             count += n

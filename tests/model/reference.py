@@ -11,7 +11,7 @@ def reference_forward(experts, input_ids, route, position_ids=None, key_mask=Non
     if position_ids is None:
         position_ids = torch.arange(T).expand(B, T)
     hs = []
-    for e, ex in enumerate(experts):
+    for ex in experts:
         ids = input_ids.clamp(max=ex.vocab_size - 1)
         hs.append(ex.embed_tokens(ids))
     rope = [ex.rotary(hs[e], position_ids) for e, ex in enumerate(experts)]

@@ -1,6 +1,5 @@
 import pytest
 import torch
-from transformers import LlamaConfig
 
 from sa_moe.model import Expert, ExpertGeometryError, SAMoE, UnsupportedExpertError
 
@@ -156,7 +155,9 @@ def test_precomputed_embeddings_replace_placeholders(experts):
 def test_geometry_mismatch_names_both_experts_and_field():
     a = Expert.from_config("speech", tiny_config("llama"))
     b = Expert.from_config("action", tiny_config("llama", num_key_value_heads=4))
-    with pytest.raises(ExpertGeometryError, match=r"'speech' and 'action' differ in num_key_value_heads \(2 vs 4\)"):
+    with pytest.raises(
+        ExpertGeometryError, match=r"'speech' and 'action' differ in num_key_value_heads \(2 vs 4\)"
+    ):
         SAMoE([a, b])
     c = Expert.from_config("action", tiny_config("llama", num_hidden_layers=3))
     with pytest.raises(ExpertGeometryError, match="num_hidden_layers"):
@@ -203,10 +204,20 @@ def test_emu3_text_model_is_an_expert():
     from transformers import Emu3TextConfig
 
     cfg = Emu3TextConfig(
-        vocab_size=80, hidden_size=64, intermediate_size=96, max_position_embeddings=128,
-        pad_token_id=79, bos_token_id=1, eos_token_id=2,
-        rope_parameters={"rope_type": "default", "rope_theta": 1e6}, **{k: v for k, v in
-        dict(num_hidden_layers=2, num_attention_heads=4, num_key_value_heads=2).items()},
+        vocab_size=80,
+        hidden_size=64,
+        intermediate_size=96,
+        max_position_embeddings=128,
+        pad_token_id=79,
+        bos_token_id=1,
+        eos_token_id=2,
+        rope_parameters={"rope_type": "default", "rope_theta": 1e6},
+        **{
+            k: v
+            for k, v in dict(
+                num_hidden_layers=2, num_attention_heads=4, num_key_value_heads=2
+            ).items()
+        },
     )
     e = Expert.from_config("action", cfg)
     s = Expert.from_config("speech", tiny_config("llama"))
