@@ -1,1 +1,59 @@
+"""The interleaved time-block format: layout as data, timelines, builder, parser, history windows."""
 
+from sa_moe.sequence.builder import (
+    IGNORE_INDEX,
+    EmbedSource,
+    SequenceBatch,
+    SequenceBuilder,
+    SequenceBuildError,
+    dummy_action_ids,
+)
+from sa_moe.sequence.history import HistoryPolicy
+from sa_moe.sequence.layout import (
+    DUMMY_ACTION,
+    EXPERT_VARIANTS,
+    MODES,
+    SYSTEM_PROMPTS,
+    LayoutError,
+    Segment,
+    TimeBlockLayout,
+    layout_048s,
+    layout_1s,
+    layout_preset,
+    prompt_segment,
+)
+from sa_moe.sequence.modality import BUILTIN_MODALITIES, ModalitySpec
+from sa_moe.sequence.parser import BlockParse, BlockParser
+from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline, text_blocks
+from sa_moe.sequence.tokens import PAPER_NAMES, SpecialTokenError, SpecialTokenIds
+
+__all__ = [
+    "BUILTIN_MODALITIES",
+    "DUMMY_ACTION",
+    "EXPERT_VARIANTS",
+    "IGNORE_INDEX",
+    "MODES",
+    "PAPER_NAMES",
+    "SYSTEM_PROMPTS",
+    "BlockEvents",
+    "BlockParse",
+    "BlockParser",
+    "EmbedSource",
+    "EpisodeTimeline",
+    "HistoryPolicy",
+    "LayoutError",
+    "ModalitySpec",
+    "Segment",
+    "SequenceBatch",
+    "SequenceBuildError",
+    "SequenceBuilder",
+    "SpecialTokenError",
+    "SpecialTokenIds",
+    "TimeBlockLayout",
+    "dummy_action_ids",
+    "layout_048s",
+    "layout_1s",
+    "layout_preset",
+    "prompt_segment",
+    "text_blocks",
+]

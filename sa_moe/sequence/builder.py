@@ -1,0 +1,519 @@
+"""Timelines -> model inputs: ids, routes, shared positions, labels, embedding slots, spans.
+
+For every timeline the builder lays out the full stream (prompt, then each block's segments,
+each wrapped in its boundary tokens), numbers it with the shared token index (``position_ids``:
+the index in the full stream, also for rows dropped later), applies the layout's history windows
+relative to the last block built (``HistoryPolicy``: older image/action rows are dropped, their
+neighbours keep their positions, exactly what the runtime's cache eviction leaves), and pads
+the batch.
+
+Labels are aligned with the logits: ``labels[b, t]`` is the target of the logits at ``(b, t)``,
+in the vocabulary of expert ``expert_ids[b, t]`` (-100 = no loss). Only output segments carry
+targets: in ``<bot> t1 .. tn <eot>`` the ``<bot>`` position predicts ``t1``, ``tn`` predicts
+``<eot>``, and ``<eot>`` predicts nothing (``<boa>`` is forced, never predicted); likewise
+``<boa> a1 .. am <eoa>``. Inputs and the prompt never carry targets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from sa_moe.sequence import tokens as tk
+from sa_moe.sequence.history import PROMPT_BLOCK, HistoryPolicy
+from sa_moe.sequence.layout import PROMPT_SEGMENT, Segment, TimeBlockLayout
+from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline
+from sa_moe.sequence.tokens import SpecialTokenIds
+
+IGNORE_INDEX = -100
+PAD_BLOCK = -2
+PAD_SEGMENT = -1
+
+Span = tuple[int, int]
+
+
+class SequenceBuildError(ValueError):
+    """A timeline that does not fit the layout (budget, missing content, unknown segment...)."""
+
+
+@dataclass(frozen=True)
+class EmbedSource:
+    """Where a run of embedding rows comes from: item, block, segment, row count, expert index."""
+
+    item: int
+    block: int
+    segment: str
+    count: int
+    expert: int
+
+
+@dataclass
+class SequenceBatch:
+    """Model inputs for a batch; every tensor is [B, T] unless noted.
+
+    input_ids: ids in the vocabulary of the routed expert (``pad_id`` at embedding slots/padding).
+    expert_ids: route ids (index into the layout's ``experts``).
+    position_ids: the shared token index of the full stream (never renumbered).
+    attention_mask: 1 = real row, 0 = padding.
+    embed_mask: True where the input vector is precomputed (``embeds``).
+    embeds: expert index -> [M_e, hidden_e] vectors for the ``embed_mask`` rows routed to that
+        expert, row-major (b, t) order; absent for an expert whose timelines gave placeholder
+        counts (fill them from ``embed_sources``).
+    labels: targets aligned with the logits (see module docstring).
+    block_ids: block index of each row (-1 = prompt, -2 = padding).
+    segment_ids: segment tag of each row (``layout.tag``; -1 = padding).
+    spans: ``(item, block, segment_name) -> (start, end)`` row range, end exclusive, for every
+        segment present (the prompt is ``(item, -1, "prompt")``).
+    embed_sources: runs of embedding rows in row-major order.
+    current_blocks: the block each item's history windows were applied for.
+    experts: expert names in route-id order.
+    """
+
+    input_ids: torch.Tensor
+    expert_ids: torch.Tensor
+    position_ids: torch.Tensor
+    attention_mask: torch.Tensor
+    embed_mask: torch.Tensor
+    embeds: dict[int, torch.Tensor]
+    labels: torch.Tensor
+    block_ids: torch.Tensor
+    segment_ids: torch.Tensor
+    spans: dict[tuple[int, int, str], Span]
+    embed_sources: list[EmbedSource]
+    current_blocks: list[int]
+    experts: tuple[str, ...]
+
+    @property
+    def batch_size(self) -> int:
+        """B."""
+        return int(self.input_ids.shape[0])
+
+    @property
+    def length(self) -> int:
+        """T."""
+        return int(self.input_ids.shape[1])
+
+    def model_inputs(self) -> dict[str, Any]:
+        """Keyword arguments for ``SAMoE.forward`` (ids, routes, positions, masks, embeds)."""
+        return {
+            "input_ids": self.input_ids,
+            "expert_ids": self.expert_ids,
+            "position_ids": self.position_ids,
+            "attention_mask": self.attention_mask,
+            "embed_mask": self.embed_mask,
+            "embeds": self.embeds or None,
+        }
+
+    def cache_metadata(self) -> dict[str, torch.Tensor]:
+        """``block_ids`` and ``segment_ids`` as the cache wants them."""
+        return {"block_ids": self.block_ids, "segment_ids": self.segment_ids}
+
+    def to(self, device: torch.device | str) -> SequenceBatch:
+        """A copy with every tensor on ``device``."""
+        move = {
+            k: getattr(self, k).to(device)
+            for k in (
+                "input_ids", "expert_ids", "position_ids", "attention_mask", "embed_mask",
+                "labels", "block_ids", "segment_ids",
+            )
+        }  # fmt: skip
+        embeds = {e: t.to(device) for e, t in self.embeds.items()}
+        return SequenceBatch(
+            **move,
+            embeds=embeds,
+            spans=dict(self.spans),
+            embed_sources=list(self.embed_sources),
+            current_blocks=list(self.current_blocks),
+            experts=self.experts,
+        )
+
+
+@dataclass
+class _Stream:
+    """One item's rows before windowing and padding (plain lists, full stream order)."""
+
+    ids: list[int] = field(default_factory=list)
+    expert: list[int] = field(default_factory=list)
+    embed: list[bool] = field(default_factory=list)
+    block: list[int] = field(default_factory=list)
+    tag: list[int] = field(default_factory=list)
+    label: list[int] = field(default_factory=list)
+    spans: dict[tuple[int, str], Span] = field(default_factory=dict)
+    chunks: list[tuple[int, int, int, str, torch.Tensor | int]] = field(default_factory=list)
+
+
+class SequenceBuilder:
+    """Builds ``SequenceBatch``es from ``EpisodeTimeline``s for one layout and its token ids.
+
+    fill_ids: segment name -> ids (expert vocabulary) that stand in for an absent segment with
+        ``fill="dummy_action"`` (see ``dummy_action_ids``).
+    padding_side: ``"right"`` (training) or ``"left"`` (batched generation).
+    pad_id: input id written at padding and embedding slots.
+    apply_history: drop rows outside the history windows (True: the inference context).
+    loss_blocks: ``"all"``: targets in every kept output segment; ``"last"``: only in the last
+        block built, the one whose context equals the runtime's exactly (older blocks were
+        generated while rows now dropped were still visible).
+    """
+
+    def __init__(
+        self,
+        layout: TimeBlockLayout,
+        token_ids: SpecialTokenIds,
+        *,
+        fill_ids: Mapping[str, Sequence[int]] | None = None,
+        padding_side: Literal["left", "right"] = "right",
+        pad_id: int = 0,
+        apply_history: bool = True,
+        loss_blocks: Literal["all", "last"] = "all",
+    ) -> None:
+        if padding_side not in ("left", "right"):
+            raise ValueError(
+                f"SequenceBuilder: padding_side must be 'left' or 'right', got {padding_side!r}"
+            )
+        if loss_blocks not in ("all", "last"):
+            raise ValueError(
+                f"SequenceBuilder: loss_blocks must be 'all' or 'last', got {loss_blocks!r}"
+            )
+        self.layout = layout
+        self.token_ids = token_ids
+        self.fill_ids = {k: tuple(int(i) for i in v) for k, v in (fill_ids or {}).items()}
+        for name in self.fill_ids:
+            layout.segment(name)
+        self.padding_side = padding_side
+        self.pad_id = int(pad_id)
+        self.apply_history = apply_history
+        self.loss_blocks = loss_blocks
+        self.policy = HistoryPolicy.from_layout(layout)
+        for expert in layout.experts:
+            for t in layout.special_tokens_for(expert):
+                token_ids.id(expert, t)  # fail now, not in the middle of a batch
+
+    # -- public -------------------------------------------------------------------------------
+    def build(
+        self,
+        timelines: EpisodeTimeline | Sequence[EpisodeTimeline],
+        *,
+        upto_block: int | Sequence[int | None] | None = None,
+        prefix_of: str | None = None,
+    ) -> SequenceBatch:
+        """Lay out, window and pad a batch.
+
+        upto_block: the last block included, per item or for all (None = each timeline's last
+            block). History windows are applied relative to it.
+        prefix_of: end the last block right after the start token of this segment (e.g.
+            ``"text_out"``: the context a decoder continues from, as the re-prefill backend uses).
+        """
+        if isinstance(timelines, EpisodeTimeline):
+            timelines = [timelines]
+        if not timelines:
+            raise SequenceBuildError("SequenceBuilder.build: no timelines given")
+        if upto_block is None or isinstance(upto_block, int):
+            upto = [upto_block] * len(timelines)
+        else:
+            upto = list(upto_block)
+            if len(upto) != len(timelines):
+                raise SequenceBuildError(
+                    f"SequenceBuilder.build: {len(upto)} upto_block values for {len(timelines)} timelines"
+                )
+        if prefix_of is not None:
+            self.layout.segment(prefix_of)
+        streams, currents = [], []
+        for i, (tl, last) in enumerate(zip(timelines, upto, strict=True)):
+            current = tl.num_blocks - 1 if last is None else int(last)
+            if not 0 <= current < tl.num_blocks:
+                raise SequenceBuildError(
+                    f"SequenceBuilder.build: upto_block {current} outside timeline {i}'s blocks "
+                    f"0..{tl.num_blocks - 1}"
+                )
+            streams.append(self._stream(tl, current, prefix_of, item=i))
+            currents.append(current)
+        return self._collate(streams, currents)
+
+    # -- one item -----------------------------------------------------------------------------
+    def _stream(
+        self, tl: EpisodeTimeline, current: int, prefix_of: str | None, item: int
+    ) -> _Stream:
+        layout = self.layout
+        st = _Stream()
+        if layout.prompt is not None:
+            ids = tl.prompt_ids or ()
+            self._emit(st, layout.prompt, PROMPT_BLOCK, list(ids), item)
+        elif tl.prompt_ids:
+            raise SequenceBuildError(
+                f"timeline {item} has prompt_ids but layout {layout.name!r} has no prompt segment"
+            )
+        known = {s.name for s in layout.segments}
+        for b in range(current + 1):
+            ev = tl.blocks[b]
+            extra = (set(ev.images) | set(ev.extra)) - known
+            if extra:
+                raise SequenceBuildError(
+                    f"timeline {item} block {b}: content for unknown segment(s) {sorted(extra)}; "
+                    f"layout {layout.name!r} has {sorted(known)}"
+                )
+            for seg in layout.segments:
+                if b == current and seg.name == prefix_of:
+                    self._emit_start(st, seg, b)
+                    break
+                self._emit(st, seg, b, self._content(seg, ev, b, item), item)
+        return st
+
+    def _content(
+        self, seg: Segment, ev: BlockEvents, block: int, item: int
+    ) -> list[int] | torch.Tensor | int:
+        """Content of one segment: ids (expert vocabulary, markers included), embeddings or a count."""
+        where = f"timeline {item} block {block} segment {seg.name!r}"
+        is_text = seg.modality == "text" and seg.name not in ev.extra
+        given: Any = None
+        if seg.name in ev.extra:
+            given = ev.extra[seg.name]
+        elif seg.content == "embeddings":
+            given = ev.speech if seg.modality == "speech" else None
+        elif seg.modality == "image":
+            given = ev.images.get(seg.name)
+        elif seg.modality == "action":
+            given = ev.action_ids
+        if not self.layout.is_active(seg):
+            if given is not None or (is_text and ev.text_ids):
+                raise SequenceBuildError(
+                    f"{where}: the segment is inactive in mode {self.layout.mode!r} and always "
+                    f"holds its fill ({seg.fill}), but the timeline gives content; drop it or use "
+                    "a layout in 'default' mode"
+                )
+            return self._fill(seg, where)
+        if is_text:
+            ids = [int(i) + seg.id_offset for i in ev.text_ids]
+            if ev.silence:
+                ids.append(self.token_ids.id(seg.expert, tk.SILENCE))
+            return self._check_budget(seg, ids, where)
+        if given is None:
+            return self._fill(seg, where)
+        if seg.content == "embeddings":
+            if isinstance(given, torch.Tensor):
+                if given.ndim != 2:
+                    raise SequenceBuildError(
+                        f"{where}: embeddings must be [n, hidden], got {tuple(given.shape)}"
+                    )
+                self._check_budget(seg, range(given.shape[0]), where)
+                return given
+            if isinstance(given, int) and not isinstance(given, bool):
+                self._check_budget(seg, range(given), where)
+                return given
+            raise SequenceBuildError(
+                f"{where}: expected a [n, hidden] tensor or a count, got {type(given).__name__}"
+            )
+        ids = [int(i) + seg.id_offset for i in given]
+        return self._check_budget(seg, ids, where)
+
+    def _fill(self, seg: Segment, where: str) -> list[int] | int:
+        if seg.fill == "empty":
+            return 0 if seg.content == "embeddings" else []
+        if seg.fill == "silence":
+            return [self.token_ids.id(seg.expert, tk.SILENCE)]
+        if seg.fill == "dummy_action":
+            if seg.name not in self.fill_ids:
+                raise SequenceBuildError(
+                    f"{where}: no action given and the fill is the dummy action {seg.fill_value}, "
+                    f"but the builder has no fill_ids[{seg.name!r}]; pass "
+                    "fill_ids={name: dummy_action_ids(...)} to SequenceBuilder"
+                )
+            return list(self.fill_ids[seg.name])
+        raise SequenceBuildError(
+            f"{where}: content is required (fill=None) but the timeline has none"
+        )
+
+    @staticmethod
+    def _check_budget(seg: Segment, items: Sequence[Any], where: str) -> Any:
+        if seg.budget is not None and seg.unit != "frames" and len(items) > seg.budget:
+            raise SequenceBuildError(
+                f"{where}: {len(items)} {seg.unit} exceed the budget of {seg.budget} per block; "
+                "split the content over more blocks or raise the segment's budget"
+            )
+        return items
+
+    def _emit_start(self, st: _Stream, seg: Segment, block: int) -> None:
+        n = len(st.ids)
+        st.ids.append(self.token_ids.id(seg.expert, seg.start_token))
+        st.expert.append(self.layout.expert_index(seg.expert))
+        st.embed.append(False)
+        st.block.append(block)
+        st.tag.append(self.layout.tag(seg.name))
+        st.label.append(IGNORE_INDEX)
+        st.spans[(block, seg.name)] = (n, n + 1)
+
+    def _emit(
+        self,
+        st: _Stream,
+        seg: Segment,
+        block: int,
+        content: list[int] | torch.Tensor | int,
+        item: int,
+    ) -> None:
+        e = self.layout.expert_index(seg.expert)
+        tag = self.layout.tag(seg.name)
+        start_id = self.token_ids.id(seg.expert, seg.start_token)
+        end_id = self.token_ids.id(seg.expert, seg.end_token)
+        n0 = len(st.ids)
+        if isinstance(content, list):
+            body = content
+            embed = [False] * len(body)
+        else:
+            m = content if isinstance(content, int) else int(content.shape[0])
+            body = [self.pad_id] * m
+            embed = [True] * m
+            st.chunks.append((e, block, tag, seg.name, content))
+        ids = [start_id, *body, end_id]
+        st.ids += ids
+        st.embed += [False, *embed, False]
+        st.expert += [e] * len(ids)
+        st.block += [block] * len(ids)
+        st.tag += [tag] * len(ids)
+        if seg.is_output:
+            st.label += [*ids[1:], IGNORE_INDEX]
+        else:
+            st.label += [IGNORE_INDEX] * len(ids)
+        st.spans[(block, seg.name)] = (n0, len(st.ids))
+
+    # -- batch --------------------------------------------------------------------------------
+    def _collate(self, streams: list[_Stream], currents: list[int]) -> SequenceBatch:
+        rows = []
+        for st, cur in zip(streams, currents, strict=True):
+            block = torch.tensor(st.block, dtype=torch.long)
+            tag = torch.tensor(st.tag, dtype=torch.long)
+            if self.apply_history:
+                keep = self.policy.keep(block, tag, cur)
+            else:
+                keep = torch.ones_like(block, dtype=torch.bool)
+            label = torch.tensor(st.label, dtype=torch.long)
+            if self.loss_blocks == "last":
+                label = torch.where(block == cur, label, IGNORE_INDEX)
+            rows.append(
+                {
+                    "input_ids": torch.tensor(st.ids, dtype=torch.long)[keep],
+                    "expert_ids": torch.tensor(st.expert, dtype=torch.long)[keep],
+                    "position_ids": torch.arange(len(st.ids), dtype=torch.long)[keep],
+                    "embed_mask": torch.tensor(st.embed, dtype=torch.bool)[keep],
+                    "labels": label[keep],
+                    "block_ids": block[keep],
+                    "segment_ids": tag[keep],
+                    "_new_index": torch.cumsum(keep.long(), 0) - 1,
+                    "_keep": keep,
+                }
+            )
+        T = max(int(r["input_ids"].shape[0]) for r in rows)
+        B = len(rows)
+        pads = {
+            "input_ids": self.pad_id,
+            "expert_ids": 0,
+            "position_ids": 0,
+            "embed_mask": False,
+            "labels": IGNORE_INDEX,
+            "block_ids": PAD_BLOCK,
+            "segment_ids": PAD_SEGMENT,
+        }
+        out = {
+            k: torch.full((B, T), v, dtype=torch.bool if k == "embed_mask" else torch.long)
+            for k, v in pads.items()
+        }
+        attention = torch.zeros(B, T, dtype=torch.long)
+        spans: dict[tuple[int, int, str], Span] = {}
+        for i, (r, st) in enumerate(zip(rows, streams, strict=True)):
+            n = int(r["input_ids"].shape[0])
+            off = T - n if self.padding_side == "left" else 0
+            for k in pads:
+                out[k][i, off : off + n] = r[k]
+            attention[i, off : off + n] = 1
+            keep, new_index = r["_keep"], r["_new_index"]
+            for (blk, name), (s, e) in st.spans.items():
+                if bool(keep[s]):
+                    s2 = int(new_index[s]) + off
+                    spans[(i, blk, name)] = (s2, s2 + (e - s))
+        embeds, sources = self._embeds(streams, currents)
+        return SequenceBatch(
+            input_ids=out["input_ids"],
+            expert_ids=out["expert_ids"],
+            position_ids=out["position_ids"],
+            attention_mask=attention,
+            embed_mask=out["embed_mask"],
+            embeds=embeds,
+            labels=out["labels"],
+            block_ids=out["block_ids"],
+            segment_ids=out["segment_ids"],
+            spans=spans,
+            embed_sources=sources,
+            current_blocks=list(currents),
+            experts=self.layout.experts,
+        )
+
+    def _embeds(
+        self, streams: list[_Stream], currents: list[int]
+    ) -> tuple[dict[int, torch.Tensor], list[EmbedSource]]:
+        per_expert: dict[int, list[torch.Tensor | int]] = {}
+        sources: list[EmbedSource] = []
+        for i, (st, cur) in enumerate(zip(streams, currents, strict=True)):
+            for e, block, tag, name, content in st.chunks:
+                if self.apply_history and not self.policy.keeps(block, tag, cur):
+                    continue
+                count = content if isinstance(content, int) else int(content.shape[0])
+                sources.append(EmbedSource(i, block, name, count, e))
+                per_expert.setdefault(e, []).append(content)
+        embeds: dict[int, torch.Tensor] = {}
+        for e, parts in per_expert.items():
+            tensors = [p for p in parts if isinstance(p, torch.Tensor)]
+            counts = [p for p in parts if not isinstance(p, torch.Tensor) and p > 0]
+            name = self.layout.experts[e]
+            if tensors and counts:
+                raise SequenceBuildError(
+                    f"expert {name!r}: some timelines give speech embeddings and others "
+                    "placeholder counts; give tensors everywhere or counts everywhere in one batch"
+                )
+            if not tensors:
+                continue
+            widths = {int(t.shape[1]) for t in tensors}
+            if len(widths) > 1:
+                raise SequenceBuildError(
+                    f"expert {name!r}: embeddings of different widths {sorted(widths)} in one "
+                    "batch; all must match the expert's hidden size"
+                )
+            embeds[e] = torch.cat(tensors, dim=0)
+        return embeds, sources
+
+
+def dummy_action_ids(
+    segment: Segment,
+    encode: Callable[[np.ndarray], Sequence[int]],
+    to_expert: Callable[[Sequence[int]], Sequence[int]],
+    normalize: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> list[int]:
+    """Expert ids of the segment's dummy action chunk (``fill_value`` repeated ``budget`` frames).
+
+    encode: normalised chunk [T, D] -> FAST ids (``FastActionTokenizer.encode``); to_expert: FAST
+    ids -> expert ids (``FastVocabMapping.to_expert``); normalize: raw -> [-1, 1] (the released
+    code normalises ``[0,0,0,0,0,0,-1]`` with the dataset quantiles before encoding).
+    """
+    if segment.fill_value is None or segment.budget is None:
+        raise SequenceBuildError(
+            f"dummy_action_ids: segment {segment.name!r} needs fill_value and a frame budget"
+        )
+    chunk = np.tile(np.asarray(segment.fill_value, dtype=np.float64), (segment.budget, 1))
+    if normalize is not None:
+        chunk = np.asarray(normalize(chunk), dtype=np.float64)
+    fast = [int(i) for i in encode(chunk)]
+    return [int(i) for i in to_expert(fast)]
+
+
+__all__ = [
+    "IGNORE_INDEX",
+    "PAD_BLOCK",
+    "PAD_SEGMENT",
+    "PROMPT_SEGMENT",
+    "EmbedSource",
+    "SequenceBatch",
+    "SequenceBuildError",
+    "SequenceBuilder",
+    "dummy_action_ids",
+]

@@ -1,0 +1,76 @@
+"""Built-in modality specs: what a segment of each modality holds and how it is delimited.
+
+A modality spec is the default a ``Segment`` inherits: its content kind (token ids or precomputed
+embeddings), its boundary tokens, extra marker tokens (``<|silence|>`` for text), the unit its
+budget counts, and the expert role that usually processes it. Third-party modalities register a
+``ModalitySpec`` of their own through ``sa_moe_register_modalities``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from sa_moe.sequence import tokens as tk
+
+Content = Literal["ids", "embeddings"]
+
+
+@dataclass(frozen=True)
+class ModalitySpec:
+    """Defaults for segments of one modality.
+
+    name: the modality name segments refer to (``"speech"``).
+    content: ``"embeddings"`` (vectors [n, hidden] from an encoder) or ``"ids"`` (token ids).
+    start_token, end_token: boundary tokens around every segment of this modality.
+    markers: extra special tokens that appear inside the segment (``<|silence|>`` for text).
+    unit: what a segment budget counts (``"embeddings"``, ``"tokens"``, ``"frames"``).
+    role: the expert role that processes it by default (``"speech"``, ``"vision"``, ...).
+    """
+
+    name: str
+    content: Content
+    start_token: str
+    end_token: str
+    markers: tuple[str, ...] = ()
+    unit: str = "tokens"
+    role: str = ""
+
+    def __post_init__(self) -> None:
+        if self.content not in ("ids", "embeddings"):
+            raise ValueError(
+                f"ModalitySpec {self.name!r}: content must be 'ids' or 'embeddings', "
+                f"got {self.content!r}"
+            )
+        if self.start_token == self.end_token:
+            raise ValueError(
+                f"ModalitySpec {self.name!r}: start and end token are both {self.start_token!r}; "
+                "the parser could not tell a segment's start from its end"
+            )
+
+
+SPEECH = ModalitySpec(
+    "speech", "embeddings", tk.SPEECH_START, tk.SPEECH_END, unit="embeddings", role="speech"
+)
+IMAGE = ModalitySpec("image", "ids", tk.IMAGE_START, tk.IMAGE_END, unit="tokens", role="vision")
+TEXT = ModalitySpec(
+    "text", "ids", tk.TEXT_START, tk.TEXT_END, markers=(tk.SILENCE,), unit="tokens", role="text"
+)
+ACTION = ModalitySpec("action", "ids", tk.ACTION_START, tk.ACTION_END, unit="frames", role="action")
+#: the system prompt: text ids between ``<|prompt_start|>`` and ``<|prompt_end|>``.
+PROMPT = ModalitySpec("prompt", "ids", tk.PROMPT_START, tk.PROMPT_END, unit="tokens", role="text")
+
+BUILTIN_MODALITIES: dict[str, ModalitySpec] = {
+    m.name: m for m in (SPEECH, IMAGE, TEXT, ACTION, PROMPT)
+}
+
+
+def modality_spec(name: str) -> ModalitySpec:
+    """The built-in spec called ``name`` (ValueError lists the built-ins)."""
+    try:
+        return BUILTIN_MODALITIES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown built-in modality {name!r} (built-ins: {sorted(BUILTIN_MODALITIES)}); "
+            "a plugin modality must give its segment's boundary tokens and content explicitly"
+        ) from None
