@@ -1,0 +1,307 @@
+"""``build(cfg)``: the one place that turns a composed config into objects.
+
+Everything else in sa-moe receives objects. This module is the only caller of
+``hydra.utils.instantiate`` and the only place that resolves registered plugin names.
+
+Config conventions (see ``docs/plugins.md``):
+
+- A node that names a plugin carries ``_plugin_: <registered name>``; its other keys are keyword
+  arguments of the registered target. ``_call_: <attr>`` calls an attribute of the target instead
+  (``_call_: from_pretrained``). A node with ``_target_`` is passed to ``hydra.utils.instantiate``.
+- An LLM expert (``expert/*.yaml``) names a checkpoint ``source``: at ``size=paper`` the local
+  directory ``paths.<source>``; at ``size=tiny`` the HF config ``size.models.<source>``. Experts
+  naming the same source start from identical weights ("separated experts are initialised from
+  the same model"). An expert node with ``_plugin_`` is built by a registered expert builder
+  called as ``builder(name, context, **params)`` with an ``ExpertContext``.
+- ``${expert:NAME,ATTR}`` in a plugin node resolves, during ``build``, to an attribute of a built
+  expert, e.g. ``expert_hidden: ${expert:speech,hidden_size}`` for an encoder adapter.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import copy
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from sa_moe.registry import get_plugin_manager
+
+PARTS = ("model", "layout", "tokenizers", "encoders", "modalities", "env")
+PLUGIN_KEY, CALL_KEY = "_plugin_", "_call_"
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+class BuildError(ValueError):
+    """A composed config that cannot be turned into objects (names the key and the way out)."""
+
+
+@dataclass
+class ExpertContext:
+    """What a registered expert builder gets besides its own parameters.
+
+    size: "tiny" or "paper"; dtype: the size's parameter dtype; paths: ``cfg.paths`` as a dict;
+    experts: the experts built so far, in route order (a builder may match their geometry).
+    """
+
+    size: str
+    dtype: torch.dtype
+    paths: dict[str, Any]
+    experts: dict[str, Any]
+
+
+@dataclass
+class System:
+    """What ``build`` returns: the model and the parts named in the config.
+
+    experts: name -> ``sa_moe.model.Expert`` in route order (route id = position);
+    special_token_ids: the layout's special tokens per expert (``layout.attach``), if a layout.
+    """
+
+    cfg: DictConfig
+    experts: dict[str, Any] = field(default_factory=dict)
+    model: Any = None
+    layout: Any = None
+    special_token_ids: Any = None
+    tokenizers: dict[str, Any] = field(default_factory=dict)
+    encoders: dict[str, Any] = field(default_factory=dict)
+    modalities: dict[str, Any] = field(default_factory=dict)
+    env: Any = None
+
+
+# ---------------------------------------------------------------------------- ${expert:...}
+_BUILDING: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
+    "sa_moe_building_experts", default=None
+)
+
+
+def _expert_resolver(name: str, attr: str = "hidden_size") -> Any:
+    experts = _BUILDING.get()
+    if experts is None:
+        raise BuildError(
+            f"${{expert:{name},{attr}}} is resolved only inside sa_moe.build.build(), after the "
+            "experts are built; read the config through build(cfg) instead"
+        )
+    if name not in experts:
+        raise BuildError(
+            f"${{expert:{name},{attr}}}: no expert {name!r}; the model has {list(experts)}"
+        )
+    return getattr(experts[name], attr)
+
+
+OmegaConf.register_new_resolver("expert", _expert_resolver, replace=True)
+
+
+# ---------------------------------------------------------------------------- plugins
+def instantiate_plugin(kind: str, node: Any, where: str, **extra: Any) -> Any:
+    """Build one plugin node: ``{_plugin_: name, [_call_: attr], **params}`` or ``{_target_: ...}``.
+
+    ``extra`` keyword arguments are passed along with the node's parameters.
+    """
+    if isinstance(node, DictConfig) and "_target_" in node:
+        from hydra.utils import instantiate
+
+        return instantiate(node, **extra)
+    params = _plain(node)
+    if not isinstance(params, dict) or PLUGIN_KEY not in params:
+        raise BuildError(
+            f"{where}: expected a plugin node with '{PLUGIN_KEY}: <registered {kind} name>', got "
+            f"{params!r}; `sa-moe plugins` lists the registered {kind}s"
+        )
+    name = params.pop(PLUGIN_KEY)
+    call = params.pop(CALL_KEY, None)
+    params.pop("description", None)
+    target = get_plugin_manager().lookup(kind, str(name))
+    if call is not None:
+        if not hasattr(target, call):
+            raise BuildError(
+                f"{where}: {kind} {name!r} ({target!r}) has no attribute {call!r} (from "
+                f"'{CALL_KEY}'); remove '{CALL_KEY}' or name one of its constructors"
+            )
+        target = getattr(target, call)
+    if not callable(target):
+        if params or extra:
+            raise BuildError(
+                f"{where}: {kind} {name!r} is a {type(target).__name__} object, not a callable; "
+                f"it takes no parameters (got {sorted({**params, **extra})})"
+            )
+        return target
+    try:
+        return target(**params, **extra)
+    except TypeError as exc:
+        raise BuildError(
+            f"{where}: {kind} {name!r} could not be built with parameters "
+            f"{sorted({**params, **extra})}: {exc}"
+        ) from exc
+
+
+def _plain(node: Any) -> Any:
+    if isinstance(node, DictConfig) or OmegaConf.is_config(node):
+        return OmegaConf.to_container(node, resolve=True)
+    return copy.deepcopy(node)
+
+
+# ---------------------------------------------------------------------------- experts
+def _size(cfg: DictConfig) -> tuple[str, torch.dtype]:
+    name = str(cfg.size.name)
+    if name not in ("tiny", "paper"):
+        raise BuildError(f"size.name must be 'tiny' or 'paper', got {name!r}")
+    dtype = str(cfg.size.get("dtype", "float32"))
+    if dtype not in _DTYPES:
+        raise BuildError(f"size.dtype {dtype!r} is not one of {sorted(_DTYPES)}")
+    return name, _DTYPES[dtype]
+
+
+def _source_expert(cfg: DictConfig, name: str, node: DictConfig, size: str, dtype: torch.dtype):
+    from transformers import AutoConfig
+
+    from sa_moe.model import Expert
+
+    source = node.get("source")
+    if not source:
+        raise BuildError(
+            f"experts.{name}: an LLM expert needs 'source: <checkpoint key>' (or '{PLUGIN_KEY}')"
+        )
+    what = node.get("description") or source
+    if size == "paper":
+        path = cfg.paths.get(source)
+        if path is None:
+            raise BuildError(
+                f"experiment {cfg.get('name')!r} at size=paper: expert {name!r} loads "
+                f"paths.{source} ({what}), which is not set; pass paths.{source}=/local/checkpoint "
+                "(a save_pretrained directory; nothing is downloaded), or use size=tiny"
+            )
+        p = Path(str(path)).expanduser()
+        if not (p / "config.json").is_file():
+            state = "does not exist" if not p.exists() else "has no config.json"
+            raise BuildError(
+                f"expert {name!r}: paths.{source}={str(path)!r} {state}; it must be a local "
+                f"save_pretrained directory of {what}"
+            )
+        return Expert.from_pretrained(name, p, dtype=dtype)
+    models = cfg.size.get("models") or {}
+    if source not in models:
+        raise BuildError(
+            f"expert {name!r}: size=tiny has no HF config for source {source!r} "
+            f"(size.models has {sorted(models)}); add size.models.{source}"
+        )
+    hf = _plain(models[source])
+    seed = hf.pop("seed", 0)
+    model_type = hf.pop("model_type")
+    return Expert.from_config(name, AutoConfig.for_model(model_type, **hf), seed=seed).to(dtype)
+
+
+def build_experts(cfg: DictConfig) -> dict[str, Any]:
+    """The experts of ``cfg.model.experts`` (route order), each from ``cfg.experts[name]``."""
+    from sa_moe.model import Expert
+
+    order = [str(e) for e in cfg.model.experts]
+    defined = list(cfg.get("experts") or {})
+    if not order:
+        raise BuildError(
+            "model.experts is empty: no experiment selected? pass experiment=<name> "
+            f"(e.g. experiment=ellsa); experts defined: {defined}"
+        )
+    missing = [e for e in order if e not in defined]
+    unused = [e for e in defined if e not in order]
+    if missing or unused or len(set(order)) != len(order):
+        raise BuildError(
+            f"model.experts={order} must list each expert of experts ({defined}) exactly once "
+            f"(missing config: {missing}, not routed: {unused})"
+        )
+    size, dtype = _size(cfg)
+    built: dict[str, Any] = {}
+    by_source: dict[str, Any] = {}
+    for name in order:
+        node = cfg.experts[name]
+        if PLUGIN_KEY in node:
+            ctx = ExpertContext(size, dtype, dict(_plain(cfg.paths)), dict(built))
+            expert = instantiate_plugin("expert", node, f"experts.{name}", name=name, context=ctx)
+            if not isinstance(expert, Expert):
+                raise BuildError(
+                    f"experts.{name}: expert builder {node[PLUGIN_KEY]!r} returned "
+                    f"{type(expert).__name__}, not a sa_moe.model.Expert"
+                )
+        elif node.source in by_source:  # same model: identical initial weights, own copy
+            first = by_source[node.source]
+            expert = Expert(name, copy.deepcopy(first.hf_model), copy.deepcopy(first.tokenizer))
+        else:
+            expert = _source_expert(cfg, name, node, size, dtype)
+            by_source[node.source] = expert
+        built[name] = expert
+    return built
+
+
+# ---------------------------------------------------------------------------- the rest
+def build_layout(cfg: DictConfig, experts: Collection[str]) -> Any:
+    """The ``TimeBlockLayout`` of ``cfg.layout`` whose expert order must equal ``experts``."""
+    from sa_moe.sequence.layout import TimeBlockLayout
+
+    node = cfg.layout
+    if isinstance(node, DictConfig) and "_target_" in node:
+        from hydra.utils import instantiate
+
+        layout = instantiate(node)
+    else:
+        layout = TimeBlockLayout.from_config(node)
+    if list(layout.experts) != list(experts):
+        raise BuildError(
+            f"layout {layout.name!r} routes to experts {list(layout.experts)} but "
+            f"model.experts is {list(experts)}; set layout.variant (two | sva | sta | dense) or "
+            "layout.experts to match the experiment's experts, in the same order"
+        )
+    return layout
+
+
+def _plugin_group(cfg: DictConfig, key: str, kind: str) -> dict[str, Any]:
+    nodes = cfg.get(key) or {}
+    return {str(n): instantiate_plugin(kind, nodes[n], f"{key}.{n}") for n in nodes}
+
+
+def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
+    """Turn a composed config (``sa_moe.conf.compose([...])``) into objects.
+
+    parts: which of ``PARTS`` to build (default: all that the config names). "model" builds the
+    experts and the ``SAMoE``; "layout" also adds the layout's special tokens to the experts.
+    """
+    wanted = set(PARTS if parts is None else parts)
+    unknown = wanted - set(PARTS)
+    if unknown:
+        raise BuildError(f"build(parts=...): unknown part(s) {sorted(unknown)}; parts: {PARTS}")
+    system = System(cfg=cfg)
+    if "model" in wanted or "layout" in wanted:
+        from sa_moe.model import SAMoE
+
+        system.experts = build_experts(cfg)
+        system.model = SAMoE(list(system.experts.values()))
+    if "layout" in wanted and cfg.get("layout") is not None:
+        system.layout = build_layout(cfg, list(system.experts))
+        system.special_token_ids = system.layout.attach(system.experts)
+    token = _BUILDING.set(system.experts)
+    try:
+        if "tokenizers" in wanted:
+            system.tokenizers = _plugin_group(cfg, "tokenizers", "tokenizer")
+        if "encoders" in wanted:
+            system.encoders = _plugin_group(cfg, "encoders", "encoder")
+        if "modalities" in wanted:
+            system.modalities = _plugin_group(cfg, "modalities", "modality")
+        if "env" in wanted and cfg.get("env") is not None:
+            system.env = instantiate_plugin("env", cfg.env, "env")
+    finally:
+        _BUILDING.reset(token)
+    return system
+
+
+def parameter_counts(system: System) -> Mapping[str, int]:
+    """Parameters per expert (shared tensors counted once) plus the encoders', by name."""
+    counts: dict[str, int] = {}
+    for name, expert in system.experts.items():
+        counts[name] = sum(p.numel() for p in {id(p): p for p in expert.parameters()}.values())
+    for name, enc in system.encoders.items():
+        if isinstance(enc, torch.nn.Module):
+            counts[f"encoder:{name}"] = sum(p.numel() for p in enc.parameters())
+    return counts

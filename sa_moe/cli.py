@@ -1,0 +1,238 @@
+"""The ``sa-moe`` command: a thin dispatcher.
+
+    sa-moe plugins [--kind KIND] [--no-autoload]   every registered plugin by kind, with its package
+    sa-moe describe experiment=ellsa [size=tiny]   build the model; print experts and routing
+    sa-moe describe -m experiment=ellsa,ellsa_sva  Hydra multirun (any launcher, e.g. submitit)
+    sa-moe config experiment=ellsa_sva             print the composed config (YAML)
+
+Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
+``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
+
+from sa_moe.registry import DISABLE_AUTOLOAD_ENV, KINDS, PluginManager, get_plugin_manager
+
+
+def _console() -> Console:
+    return Console(width=160, soft_wrap=False)
+
+
+# ---------------------------------------------------------------------------- plugins
+def plugins_table(manager: PluginManager, kinds: Sequence[str] = KINDS) -> Table:
+    """A rich table of every registered name: kind, name, package, target, description."""
+    table = Table(title="sa-moe plugins", show_lines=False)
+    for col in ("kind", "name", "package", "target", "description"):
+        table.add_column(col, overflow="fold")
+    for kind in kinds:
+        reg = manager.registry(kind)
+        for entry in reg.entries():
+            table.add_row(
+                kind,
+                entry.name,
+                entry.package,
+                entry.target_name,
+                str(entry.meta.get("description", "")),
+            )
+        for name, err in reg.conflicts.items():
+            table.add_row(kind, name, f"{err.first} | {err.second}", "CONFLICT", str(err))
+    return table
+
+
+def cmd_plugins(argv: Sequence[str]) -> int:
+    """``sa-moe plugins``: list registered plugins, the loaded plugin modules and any problems."""
+    parser = argparse.ArgumentParser(prog="sa-moe plugins", description=cmd_plugins.__doc__)
+    parser.add_argument("--kind", choices=KINDS, action="append", help="only these kinds")
+    parser.add_argument(
+        "--no-autoload",
+        action="store_true",
+        help=f"skip third-party entry points (like {DISABLE_AUTOLOAD_ENV}=1)",
+    )
+    args = parser.parse_args(list(argv))
+    manager = get_plugin_manager(autoload_entry_points=False if args.no_autoload else None)
+    console = _console()
+    console.print(plugins_table(manager, args.kind or KINDS))
+    loaded = Table(title="plugin modules")
+    for col in ("plugin", "package", "origin"):
+        loaded.add_column(col)
+    for info in manager.plugins:
+        loaded.add_row(info.name, info.package, info.origin)
+    console.print(loaded)
+    searchpath = manager.config_searchpath()
+    if searchpath:
+        sp = Table(title="config search path (from plugins)")
+        sp.add_column("plugin")
+        sp.add_column("path")
+        for entry in searchpath:
+            sp.add_row(entry.provider, entry.path)
+        console.print(sp)
+    problems = manager.problems
+    for problem in problems:
+        console.print(f"[bold red]problem:[/] {problem}", markup=True, highlight=False)
+    return 1 if problems else 0
+
+
+# ---------------------------------------------------------------------------- describe
+def describe(cfg: DictConfig, console: Console | None = None) -> None:
+    """Build ``cfg`` (model, layout, encoders) and print experts, geometry, params, routing."""
+    from sa_moe.build import build, parameter_counts
+
+    console = console or _console()
+    system = build(cfg, parts=("model", "layout", "encoders"))
+    counts = parameter_counts(system)
+    console.print(
+        f"[bold]experiment[/] {cfg.get('name')}   [bold]size[/] {cfg.size.name}   "
+        f"[bold]dtype[/] {cfg.size.dtype}",
+        highlight=False,
+    )
+    experts = Table(title="experts (route id = row)")
+    for col in ("id", "name", "from", "model", "hidden", "mlp", "vocab", "rope", "params"):
+        experts.add_column(
+            col, justify="right" if col in ("id", "hidden", "mlp", "vocab", "params") else "left"
+        )
+    for i, (name, expert) in enumerate(system.experts.items()):
+        node = cfg.experts[name]
+        c = expert.config
+        rope = getattr(c, "rope_parameters", None) or {}
+        experts.add_row(
+            str(i),
+            name,
+            str(node.get("_plugin_") or node.get("source")),
+            str(c.model_type),
+            str(expert.hidden_size),
+            str(getattr(c, "intermediate_size", "")),
+            str(expert.vocab_size),
+            f"{rope.get('rope_type', 'default')} theta={rope.get('rope_theta', '?'):g}"
+            if rope
+            else "",
+            f"{counts[name]:,}",
+        )
+    console.print(experts)
+    g = system.model.geometry
+    console.print(
+        f"[bold]shared geometry[/] layers={g.num_hidden_layers} heads={g.num_attention_heads} "
+        f"kv_heads={g.num_key_value_heads} head_dim={g.head_dim}   "
+        f"[bold]total params[/] {sum(counts[n] for n in system.experts):,}",
+        highlight=False,
+    )
+    if system.encoders:
+        enc = Table(title="encoders")
+        for col in ("name", "plugin", "class", "params"):
+            enc.add_column(col)
+        for name, obj in system.encoders.items():
+            enc.add_row(
+                name,
+                str(cfg.encoders[name].get("_plugin_")),
+                type(obj).__name__,
+                f"{counts.get(f'encoder:{name}', 0):,}",
+            )
+        console.print(enc)
+    layout = system.layout
+    if layout is None:
+        console.print("no layout in this config (the routing table needs `layout`)")
+        return
+    routing = Table(
+        title=f"routing per segment: layout {layout.name!r}, {layout.block_seconds:g} s blocks, "
+        f"mode {layout.mode}"
+    )
+    for col in (
+        "tag",
+        "segment",
+        "modality",
+        "io",
+        "expert",
+        "route",
+        "budget",
+        "boundary ids",
+        "history",
+    ):
+        routing.add_column(col)
+    ids = system.special_token_ids
+    for seg in layout.all_segments:
+        table = ids.by_expert[seg.expert]
+        routing.add_row(
+            str(layout.tag(seg.name)),
+            seg.name,
+            seg.modality,
+            seg.io,
+            seg.expert,
+            str(layout.expert_index(seg.expert)),
+            "-" if seg.budget is None else f"{seg.budget} {seg.unit}",
+            " ".join(f"{t}={table[t]}" for t in seg.special_tokens),
+            "all" if seg.history is None else f"{seg.history} blocks",
+        )
+    console.print(routing)
+
+
+def show_config(cfg: DictConfig) -> None:
+    """Print the composed config as YAML (interpolations left as written)."""
+    print(OmegaConf.to_yaml(cfg))
+
+
+COMMANDS: dict[str, Callable[[DictConfig], None]] = {
+    "describe": describe,
+    "config": show_config,
+}
+
+# Hydra settings for commands that only print: no output dirs or log files for a single run.
+_QUIET = [
+    "hydra.output_subdir=null",
+    "hydra.run.dir=.",
+    "hydra/job_logging=none",
+    "hydra/hydra_logging=none",
+]
+
+
+def run_hydra_command(name: str, argv: Sequence[str]) -> int:
+    """Run ``COMMANDS[name]`` under Hydra with ``argv`` (overrides, ``-m``, ``--cfg``, ...)."""
+    import hydra
+
+    from sa_moe.registry.hydra_searchpath import register_searchpath_plugin
+
+    register_searchpath_plugin()
+    command = COMMANDS[name]
+
+    @hydra.main(config_path="pkg://sa_moe.conf", config_name="config", version_base="1.3")
+    def task(cfg: DictConfig) -> None:
+        command(cfg)
+
+    old = sys.argv
+    sys.argv = [f"sa-moe {name}", *_QUIET, *argv]
+    try:
+        task()
+    finally:
+        sys.argv = old
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sa-moe`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    usage = f"usage: sa-moe {{plugins,{','.join(COMMANDS)}}} [args]\n\n{__doc__}"
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage)
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name == "plugins":
+        return cmd_plugins(rest)
+    if name in COMMANDS:
+        return run_hydra_command(name, rest)
+    from sa_moe.registry.errors import did_you_mean
+
+    print(
+        f"sa-moe: unknown command {name!r}; {did_you_mean(name, ['plugins', *COMMANDS])}\n{usage}",
+        file=sys.stderr,
+    )
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
