@@ -9,6 +9,7 @@
 defaults:
   - _self_
   - size: tiny
+  - layout: ellsa_1s
   - train: stage2
   - experiment: null
 

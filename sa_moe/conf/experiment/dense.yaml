@@ -8,3 +8,5 @@ defaults:
 name: dense
 model:
   experts: [dense]
+layout:
+  variant: dense

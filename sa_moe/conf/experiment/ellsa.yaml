@@ -9,3 +9,5 @@ defaults:
 name: ellsa
 model:
   experts: [speech, action]
+layout:
+  variant: two

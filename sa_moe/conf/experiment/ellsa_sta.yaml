@@ -9,3 +9,5 @@ defaults:
 name: ellsa_sta
 model:
   experts: [speech, text, action]
+layout:
+  variant: sta

@@ -9,3 +9,5 @@ defaults:
 name: ellsa_sva
 model:
   experts: [speech, vision, action]
+layout:
+  variant: sva
