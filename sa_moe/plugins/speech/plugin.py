@@ -1,0 +1,37 @@
+"""Registers the speech plugins: the `espeak` synthesizer and the two streaming encoders."""
+
+from __future__ import annotations
+
+from sa_moe.registry import hookimpl
+
+
+@hookimpl
+def sa_moe_register_modalities(register):  # noqa: D103
+    register(
+        "speech",
+        "sa_moe.experts.speech:SpeechExpert",
+        description="16 kHz speech in: log-mel -> streaming encoder -> frame-concat MLP adapter",
+    )
+
+
+@hookimpl
+def sa_moe_register_encoders(register):  # noqa: D103
+    register(
+        "mamba_streaming",
+        "sa_moe.plugins.speech.mamba:build_mamba_encoder",
+        description="conv subsampling 100->25 Hz + transformers Mamba stack, stateful across blocks",
+    )
+    register(
+        "causal_transformer",
+        "sa_moe.plugins.speech.transformer:build_causal_transformer_encoder",
+        description="conv subsampling + causal Transformer with chunked attention and a KV cache",
+    )
+
+
+@hookimpl
+def sa_moe_register_synthesizers(register):  # noqa: D103
+    register(
+        "espeak",
+        "sa_moe.plugins.speech.tts:EspeakSynthesizer",
+        description="espeak-ng text-to-speech for data (16 kHz, seeded speakers, disk cache)",
+    )
