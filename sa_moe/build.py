@@ -13,6 +13,9 @@ Config conventions (see ``docs/plugins.md``):
   naming the same source start from identical weights ("separated experts are initialised from
   the same model"). An expert node with ``_plugin_`` is built by a registered expert builder
   called as ``builder(name, context, **params)`` with an ``ExpertContext``.
+- ``_refs_: {param: part.name}`` passes an object built earlier as a parameter, e.g.
+  ``_refs_: {encoder: encoders.speech, expert: experts.speech}``. Build order: experts, layout,
+  tokenizers, encoders, modalities, env.
 - ``${expert:NAME,ATTR}`` in a plugin node resolves, during ``build``, to an attribute of a built
   expert, e.g. ``expert_hidden: ${expert:speech,hidden_size}`` for an encoder adapter.
 """
@@ -32,7 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 from sa_moe.registry import get_plugin_manager
 
 PARTS = ("model", "layout", "tokenizers", "encoders", "modalities", "env")
-PLUGIN_KEY, CALL_KEY = "_plugin_", "_call_"
+PLUGIN_KEY, CALL_KEY, REFS_KEY = "_plugin_", "_call_", "_refs_"
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
@@ -97,10 +100,13 @@ OmegaConf.register_new_resolver("expert", _expert_resolver, replace=True)
 
 
 # ---------------------------------------------------------------------------- plugins
-def instantiate_plugin(kind: str, node: Any, where: str, **extra: Any) -> Any:
-    """Build one plugin node: ``{_plugin_: name, [_call_: attr], **params}`` or ``{_target_: ...}``.
+def instantiate_plugin(
+    kind: str, node: Any, where: str, built: System | None = None, **extra: Any
+) -> Any:
+    """Build one plugin node: ``{_plugin_: name, [_call_: attr], [_refs_: {...}], **params}``.
 
-    ``extra`` keyword arguments are passed along with the node's parameters.
+    A node with ``_target_`` goes to ``hydra.utils.instantiate``. ``extra`` keyword arguments
+    are passed along with the node's parameters; ``_refs_`` are looked up in ``built``.
     """
     if isinstance(node, DictConfig) and "_target_" in node:
         from hydra.utils import instantiate
@@ -112,6 +118,8 @@ def instantiate_plugin(kind: str, node: Any, where: str, **extra: Any) -> Any:
             f"{where}: expected a plugin node with '{PLUGIN_KEY}: <registered {kind} name>', got "
             f"{params!r}; `sa-moe plugins` lists the registered {kind}s"
         )
+    for param, ref in (params.pop(REFS_KEY, None) or {}).items():
+        params[param] = _resolve_ref(built, str(ref), f"{where}.{REFS_KEY}.{param}")
     name = params.pop(PLUGIN_KEY)
     call = params.pop(CALL_KEY, None)
     params.pop("description", None)
@@ -137,6 +145,23 @@ def instantiate_plugin(kind: str, node: Any, where: str, **extra: Any) -> Any:
             f"{where}: {kind} {name!r} could not be built with parameters "
             f"{sorted({**params, **extra})}: {exc}"
         ) from exc
+
+
+def _resolve_ref(built: System | None, ref: str, where: str) -> Any:
+    part, _, name = ref.partition(".")
+    groups = ("experts", "tokenizers", "encoders", "modalities")
+    if built is not None and part in ("layout", "model", "special_token_ids") and not name:
+        obj = getattr(built, part)
+        if obj is not None:
+            return obj
+    elif built is not None and part in groups and name in getattr(built, part):
+        return getattr(built, part)[name]
+    have = [] if built is None else [f"{g}.{n}" for g in groups for n in getattr(built, g)]
+    raise BuildError(
+        f"{where}: {ref!r} is not built (yet); refs name an object built earlier: "
+        f"{', '.join(have) or 'nothing built'} (order: experts, layout, tokenizers, encoders, "
+        "modalities, env)"
+    )
 
 
 def _plain(node: Any) -> Any:
@@ -214,13 +239,31 @@ def build_experts(cfg: DictConfig) -> dict[str, Any]:
             f"(missing config: {missing}, not routed: {unused})"
         )
     size, dtype = _size(cfg)
+    if size == "paper":  # every missing checkpoint in one error, before loading gigabytes
+        unset = sorted(
+            {
+                str(cfg.experts[n].source)
+                for n in order
+                if PLUGIN_KEY not in cfg.experts[n]
+                and cfg.experts[n].get("source")
+                and cfg.paths.get(cfg.experts[n].source) is None
+            }
+        )
+        if len(unset) > 1:
+            raise BuildError(
+                f"experiment {cfg.get('name')!r} at size=paper loads local checkpoints that are "
+                f"not set: {', '.join(f'paths.{u}' for u in unset)}; pass each as "
+                f"paths.<key>=/local/save_pretrained/dir (nothing is downloaded), or use size=tiny"
+            )
     built: dict[str, Any] = {}
     by_source: dict[str, Any] = {}
     for name in order:
         node = cfg.experts[name]
         if PLUGIN_KEY in node:
             ctx = ExpertContext(size, dtype, dict(_plain(cfg.paths)), dict(built))
-            expert = instantiate_plugin("expert", node, f"experts.{name}", name=name, context=ctx)
+            expert = instantiate_plugin(
+                "expert", node, f"experts.{name}", None, name=name, context=ctx
+            )
             if not isinstance(expert, Expert):
                 raise BuildError(
                     f"experts.{name}: expert builder {node[PLUGIN_KEY]!r} returned "
@@ -257,9 +300,12 @@ def build_layout(cfg: DictConfig, experts: Collection[str]) -> Any:
     return layout
 
 
-def _plugin_group(cfg: DictConfig, key: str, kind: str) -> dict[str, Any]:
-    nodes = cfg.get(key) or {}
-    return {str(n): instantiate_plugin(kind, nodes[n], f"{key}.{n}") for n in nodes}
+def _plugin_group(system: System, key: str, kind: str) -> dict[str, Any]:
+    nodes = system.cfg.get(key) or {}
+    out = getattr(system, key)
+    for n in nodes:  # in config order; later nodes may _refs_ earlier ones of the same group
+        out[str(n)] = instantiate_plugin(kind, nodes[n], f"{key}.{n}", system)
+    return out
 
 
 def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
@@ -284,13 +330,13 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
     token = _BUILDING.set(system.experts)
     try:
         if "tokenizers" in wanted:
-            system.tokenizers = _plugin_group(cfg, "tokenizers", "tokenizer")
+            _plugin_group(system, "tokenizers", "tokenizer")
         if "encoders" in wanted:
-            system.encoders = _plugin_group(cfg, "encoders", "encoder")
+            _plugin_group(system, "encoders", "encoder")
         if "modalities" in wanted:
-            system.modalities = _plugin_group(cfg, "modalities", "modality")
+            _plugin_group(system, "modalities", "modality")
         if "env" in wanted and cfg.get("env") is not None:
-            system.env = instantiate_plugin("env", cfg.env, "env")
+            system.env = instantiate_plugin("env", cfg.env, "env", system)
     finally:
         _BUILDING.reset(token)
     return system

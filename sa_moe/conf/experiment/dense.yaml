@@ -4,6 +4,7 @@
 #   sa-moe describe experiment=dense experts.dense.source=univla_libero
 defaults:
   - /expert@experts.dense: speech_llm
+  - /encoder@encoders.speech: mamba_streaming
 
 name: dense
 model:

@@ -5,6 +5,7 @@ defaults:
   - /expert@experts.speech: speech_llm
   - /expert@experts.text: speech_llm
   - /expert@experts.action: univla_libero
+  - /encoder@encoders.speech: mamba_streaming
 
 name: ellsa_sta
 model:

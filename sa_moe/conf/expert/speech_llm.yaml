@@ -4,7 +4,7 @@
 source: speech_llm
 description: Llama-3.1-8B-Instruct (speech and text)
 lora:
-  rank: 256
-  alpha: 256
+  rank: ${size.lora_rank}    # paper: 256
+  alpha: ${size.lora_rank}   # alpha = rank: scale 1.0
   dropout: 0.05
   target_modules: [q_proj, k_proj, v_proj]

@@ -3,7 +3,7 @@
 source: univla_libero
 description: UniVLA / Emu3-Base for LIBERO (vision and action)
 lora:
-  rank: 256
-  alpha: 256
+  rank: ${size.lora_rank}    # paper: 256
+  alpha: ${size.lora_rank}   # alpha = rank: scale 1.0
   dropout: 0.05
   target_modules: [q_proj, k_proj, v_proj]

@@ -6,3 +6,8 @@
 name: paper
 dtype: bfloat16
 models: {}
+# the paper's Mamba encoder (32 x 2048); the causal Transformer's largest preset (24 x 1024)
+encoder_presets:
+  mamba_streaming: paper
+  causal_transformer: large
+lora_rank: 256

@@ -60,3 +60,8 @@ models:
       rope_theta: 1000000.0
     rms_norm_eps: 1.0e-5
     tie_word_embeddings: false
+# streaming speech encoder presets (sa_moe.plugins.speech): 32 wide x 2 layers
+encoder_presets:
+  mamba_streaming: tiny
+  causal_transformer: tiny
+lora_rank: 8
