@@ -1,0 +1,63 @@
+import pytest
+import torch
+
+from sa_moe.sequence import PAPER_NAMES, SequenceBatch, SpecialTokenIds, TimeBlockLayout
+
+
+class DictVocab:
+    """A vocabulary without a tokenizer: ids 0..size-1 exist, special tokens are appended."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.tokens: dict[str, int] = {}
+
+    def add_special_tokens(self, tokens: list[str]) -> dict[str, int]:
+        for t in tokens:
+            if t not in self.tokens:
+                self.tokens[t] = self.size
+                self.size += 1
+        return {t: self.tokens[t] for t in tokens}
+
+
+#: vocab sizes of the dict-backed experts (speech/text side small, action side with a FAST block)
+SIZES = {"speech": 1000, "action": 2000, "vision": 1500, "text": 1200, "dense": 3000}
+
+
+def attach_dict(layout: TimeBlockLayout) -> SpecialTokenIds:
+    return layout.attach({e: DictVocab(SIZES[e]) for e in layout.experts})
+
+
+def render(batch: SequenceBatch, table: SpecialTokenIds, item: int = 0) -> list[str]:
+    """Rows of one item as 'X:token' (X = first letter of the expert, '@' = embedding slot)."""
+    out = []
+    for t in range(batch.length):
+        if not batch.attention_mask[item, t]:
+            continue
+        expert = batch.experts[int(batch.expert_ids[item, t])]
+        if batch.embed_mask[item, t]:
+            out.append(f"{expert[0].upper()}:@")
+            continue
+        i = int(batch.input_ids[item, t])
+        name = table.token(expert, i)
+        out.append(f"{expert[0].upper()}:{PAPER_NAMES[name] if name else i}")
+    return out
+
+
+def render_labels(batch: SequenceBatch, table: SpecialTokenIds, item: int = 0) -> list[str]:
+    out = []
+    for t in range(batch.length):
+        if not batch.attention_mask[item, t]:
+            continue
+        lab = int(batch.labels[item, t])
+        if lab == -100:
+            out.append("-")
+            continue
+        expert = batch.experts[int(batch.expert_ids[item, t])]
+        name = table.token(expert, lab)
+        out.append(PAPER_NAMES[name] if name else str(lab))
+    return out
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
