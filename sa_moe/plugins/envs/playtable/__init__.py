@@ -1,0 +1,7 @@
+"""CALVIN-like play table on PyBullet: ``PlayTableEnv``, CALVIN's 34 tasks and its chain
+evaluation (``evaluate_chains``)."""
+
+from .env import CAMERAS, EP_LEN, PlayTableEnv
+from .tasks import TASK_NAMES, TASKS, sample_chains
+
+__all__ = ["CAMERAS", "EP_LEN", "PlayTableEnv", "TASKS", "TASK_NAMES", "sample_chains"]

@@ -1,0 +1,578 @@
+"""``PlayTableEnv``: the CALVIN-like play table as a gymnasium-style env (one PyBullet DIRECT client
+per env, TinyRenderer cameras, CALVIN's observation layout, action scaling and 30 Hz control)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pybullet as p
+
+from ..base import DefectiveInstruction, EnvError, Episode, validate_action
+from . import scene as S
+from .tasks import TASK_NAMES, TASKS, Snapshot, SymState, start_states_for
+
+CAMERAS = ("rgb_static", "rgb_gripper")
+DEFAULT_SIZES = {"rgb_static": 200, "rgb_gripper": 84}
+POS_SCALE, ORN_SCALE = 0.02, 0.05  # CALVIN's relative action scaling (m, rad per unit)
+EP_LEN = 360  # CALVIN's steps per subtask
+ROLL_PITCH_LIMIT = 0.5  # rad away from pointing straight down
+MAX_LAG = 0.05  # commanded TCP target stays within this of the actual TCP (anti wind-up)
+LIGHT_RGBA = {
+    "lightbulb": ((0.35, 0.35, 0.3, 1), (1.0, 0.95, 0.45, 1)),
+    "led": ((0.1, 0.25, 0.1, 1), (0.1, 1.0, 0.2, 1)),
+}
+ENV = "playtable"
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class PlayTableEnv:
+    """CALVIN-like play table (PyBullet).
+
+    Args:
+        task: a CALVIN task name (see ``TASK_NAMES``), or None for chain mode (set subtasks with
+            ``set_task``; ``evaluate_chains`` does).
+        image_size: int (both cameras) or {camera: int}; default CALVIN's 200 (static) and 84
+            (gripper).
+        cameras: which of ``"rgb_static"``, ``"rgb_gripper"`` to render; ``()`` = state only.
+        max_steps: steps before ``truncated`` (CALVIN: 360 per subtask).
+
+    Observation dict: ``robot_obs`` [15] float64 (tcp pos 3, tcp euler 3, gripper width 1, arm
+    joints 7 (zeros: the floating gripper has no arm), gripper action 1), ``scene_obs`` [24]
+    (slider, drawer, button, switch, lightbulb, led, then pos 3 + euler 3 of the red, blue, pink
+    blocks), and per camera uint8 [H, W, 3]. Action [7]: dx, dy, dz, droll, dpitch, dyaw in [-1, 1]
+    (x 0.02 m / 0.05 rad), gripper (>= 0 open, < 0 close as CALVIN's +-1).
+    """
+
+    name = ENV
+    action_dim = 7
+    control_hz = S.CONTROL_HZ
+
+    def __init__(
+        self,
+        task: str | None = "open_drawer",
+        image_size: int | dict[str, int] | None = None,
+        cameras: Sequence[str] = CAMERAS,
+        max_steps: int = EP_LEN,
+    ) -> None:
+        if task is not None and task not in TASKS:
+            raise EnvError(f"{ENV}: unknown task {task!r}; choose one of {', '.join(TASK_NAMES)}")
+        bad = [c for c in cameras if c not in CAMERAS]
+        if bad:
+            raise EnvError(
+                f"{ENV}: unknown camera(s) {bad}; choose from {CAMERAS} or () for state only"
+            )
+        if isinstance(image_size, dict):
+            sizes = {**DEFAULT_SIZES, **image_size}
+        elif image_size is None:
+            sizes = dict(DEFAULT_SIZES)
+        else:
+            sizes = dict.fromkeys(CAMERAS, int(image_size))
+        if any(v < 8 for v in sizes.values()):
+            raise EnvError(f"{ENV}: image_size must be >= 8 pixels, got {sizes}")
+        if max_steps < 1:
+            raise EnvError(f"{ENV}: max_steps must be >= 1, got {max_steps}")
+        self.cameras = tuple(cameras)
+        self.sizes = sizes
+        self.max_steps = max_steps
+        self.task = task
+        self._client = p.connect(p.DIRECT)
+        self.ids = S.build_scene(self._client)
+        self._rng = np.random.default_rng(0)
+        self._task_serial = 0
+        self._start: Snapshot | None = None
+        self._steps = 0
+        self._led = 0
+        self._button_down = False
+        self._lights = {"lightbulb": -1, "led": -1}
+        self._target_pos = np.array([0.0, -0.05, 0.2])
+        self._target_rpy = np.array(S.DOWN_RPY)
+        self._grip = 1.0
+        self.seed: int | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def instruction(self) -> str:
+        """The current task's natural-language instruction (CALVIN's annotation)."""
+        if self.task is None:
+            raise EnvError(f"{ENV}: no task set; pass task=... or call set_task(name)")
+        return TASKS[self.task].instruction
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict, dict]:
+        """Start an episode. options: ``{"task": name}`` to switch task, ``{"state": symbolic}`` to
+        start from a given CALVIN symbolic state (else one where the task is feasible is drawn)."""
+        options = dict(options or {})
+        if "task" in options:
+            if options["task"] not in TASKS:
+                raise EnvError(
+                    f"{ENV}: unknown task {options['task']!r}; choose one of {', '.join(TASK_NAMES)}"
+                )
+            self.task = options["task"]
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        state = options.get("state")
+        if state is None:
+            if self.task is None:
+                raise EnvError(
+                    f"{ENV}: chain mode (task=None) needs options={{'state': ...}} on reset"
+                )
+            candidates = _start_states(self.task)
+            state = candidates[int(self._rng.integers(len(candidates)))]
+        self._realise(state)
+        if self.task is not None:
+            self.set_task(self.task)
+        return self._obs(), self._info(False)
+
+    def set_task(self, task: str) -> None:
+        """Begin ``task`` from the current physical state (a chain's next subtask): the oracle
+        compares against the state now, and the step count restarts."""
+        if task not in TASKS:
+            raise EnvError(f"{ENV}: unknown task {task!r}; choose one of {', '.join(TASK_NAMES)}")
+        self.task = task
+        self._start = self.snapshot()
+        self._steps = 0
+        self._task_serial += 1
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        """Apply one 30 Hz relative action [7]; returns (obs, reward, terminated, truncated, info)."""
+        if self._start is None:
+            raise EnvError(f"{ENV}: step() before reset(); call env.reset(seed=...) first")
+        a = np.clip(validate_action(action, 7, env=ENV), -1.0, 1.0)
+        self._apply(a)
+        self._steps += 1
+        success = self.success()
+        truncated = self._steps >= self.max_steps and not success
+        return self._obs(), float(success), success, truncated, self._info(success)
+
+    def success(self) -> bool:
+        """Whether the current task is achieved between its start and now (CALVIN's oracle)."""
+        if self._start is None or self.task is None:
+            return False
+        return bool(TASKS[self.task].check(self._start, self.snapshot()))
+
+    # ------------------------------------------------------------------ control
+    def _apply(self, a: np.ndarray) -> None:
+        c, g = self._client, self.ids.gripper
+        tcp = self.tcp_pos()
+        self._target_pos = np.clip(
+            self._target_pos + a[:3] * POS_SCALE, S.WORKSPACE_LO, S.WORKSPACE_HI
+        )
+        self._target_pos = tcp + np.clip(self._target_pos - tcp, -MAX_LAG, MAX_LAG)
+        rpy = self._target_rpy + a[3:6] * ORN_SCALE
+        rpy[0] = np.clip(rpy[0], math.pi - ROLL_PITCH_LIMIT, math.pi + ROLL_PITCH_LIMIT)
+        rpy[1] = np.clip(rpy[1], -ROLL_PITCH_LIMIT, ROLL_PITCH_LIMIT)
+        rpy[2] = _wrap(rpy[2])
+        self._target_rpy = rpy
+        self._grip = 1.0 if a[6] >= 0 else -1.0
+        orn = p.getQuaternionFromEuler(rpy.tolist())
+        p.changeConstraint(
+            self.ids.constraint,
+            self._target_pos.tolist(),
+            orn,
+            maxForce=S.GRIPPER_FORCE,
+            physicsClientId=c,
+        )
+        width = S.FINGER_LIMIT if self._grip > 0 else 0.0
+        for j in (0, 1):
+            p.setJointMotorControl2(
+                g,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=width,
+                force=S.FINGER_FORCE,
+                maxVelocity=0.6,
+                physicsClientId=c,
+            )
+        self._simulate(S.ACTION_REPEAT)
+
+    def _simulate(self, n: int) -> None:
+        c, t, j = self._client, self.ids.table, self.ids.joints
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=c)
+        button = p.getJointState(t, j["base__button"], physicsClientId=c)[0]
+        if not self._button_down and button > S.BUTTON_PRESSED:
+            self._button_down, self._led = True, 1 - self._led
+        elif self._button_down and button < S.BUTTON_RELEASED:
+            self._button_down = False
+        self._update_lights()
+
+    def _update_lights(self) -> None:
+        for name, link, on in (
+            ("lightbulb", "light_link", self.lightbulb()),
+            ("led", "led_link", self._led),
+        ):
+            if self._lights[name] != on:
+                p.changeVisualShape(
+                    self.ids.table,
+                    self.ids.links[link],
+                    rgbaColor=LIGHT_RGBA[name][on],
+                    physicsClientId=self._client,
+                )
+                self._lights[name] = on
+
+    def lightbulb(self) -> int:
+        """Lightbulb state: on while the switch is past half its travel (as CALVIN's switch)."""
+        q = p.getJointState(
+            self.ids.table, self.ids.joints["base__switch"], physicsClientId=self._client
+        )[0]
+        return int(q > S.SWITCH_ON)
+
+    # ------------------------------------------------------------------ state
+    def tcp_pos(self) -> np.ndarray:
+        """Actual TCP position [3] (m)."""
+        return np.asarray(
+            p.getBasePositionAndOrientation(self.ids.gripper, physicsClientId=self._client)[0]
+        )
+
+    def tcp_orn(self) -> np.ndarray:
+        """Actual TCP orientation quaternion [4] (x, y, z, w)."""
+        return np.asarray(
+            p.getBasePositionAndOrientation(self.ids.gripper, physicsClientId=self._client)[1]
+        )
+
+    def joint(self, name: str) -> float:
+        """Position of a table joint (``base__drawer``, ``base__slide``, ``base__switch``, ``base__button``)."""
+        return float(
+            p.getJointState(self.ids.table, self.ids.joints[name], physicsClientId=self._client)[0]
+        )
+
+    def block_pose(self, block: str) -> tuple[np.ndarray, np.ndarray]:
+        """Position [3] and quaternion [4] of ``block``."""
+        pos, orn = p.getBasePositionAndOrientation(
+            self.ids.blocks[block], physicsClientId=self._client
+        )
+        return np.asarray(pos), np.asarray(orn)
+
+    def contacts(self, uid: int) -> set[tuple[int, int]]:
+        """(body, link) pairs body ``uid`` touches after the last physics step."""
+        return {(c[2], c[4]) for c in p.getContactPoints(bodyA=uid, physicsClientId=self._client)}
+
+    def robot_obs(self) -> np.ndarray:
+        """CALVIN's robot_obs [15]."""
+        c, g = self._client, self.ids.gripper
+        width = sum(p.getJointState(g, j, physicsClientId=c)[0] for j in (0, 1))
+        euler = p.getEulerFromQuaternion(self.tcp_orn().tolist())
+        return np.concatenate([self.tcp_pos(), euler, [width], np.zeros(7), [self._grip]])
+
+    def scene_obs(self) -> np.ndarray:
+        """CALVIN's scene_obs [24]."""
+        doors = [
+            self.joint(n) for n in ("base__slide", "base__drawer", "base__button", "base__switch")
+        ]
+        out = [*doors, float(self.lightbulb()), float(self._led)]
+        for b in S.BLOCKS:
+            pos, orn = self.block_pose(b)
+            out += [*pos, *p.getEulerFromQuaternion(orn.tolist())]
+        return np.asarray(out)
+
+    def snapshot(self) -> Snapshot:
+        """The privileged state the task oracle compares (see ``tasks`` for the layout)."""
+        c, ids = self._client, self.ids
+        blocks = {}
+        for b, uid in ids.blocks.items():
+            pos, orn = p.getBasePositionAndOrientation(uid, physicsClientId=c)
+            lin, ang = p.getBaseVelocity(uid, physicsClientId=c)
+            blocks[b] = {
+                "uid": uid,
+                "pos": np.asarray(pos),
+                "orn": np.asarray(orn),
+                "lin_vel": np.asarray(lin),
+                "ang_vel": np.asarray(ang),
+                "contacts": self.contacts(uid),
+            }
+        return {
+            "robot": {
+                "uid": ids.gripper,
+                "contacts": self.contacts(ids.gripper),
+                "tcp": self.tcp_pos(),
+            },
+            "table": {"uid": ids.table, "links": dict(ids.links)},
+            "blocks": blocks,
+            "doors": {n: self.joint(n) for n in ("base__slide", "base__drawer")},
+            "lights": {"lightbulb": self.lightbulb(), "led": self._led},
+        }
+
+    def facts(self) -> dict[str, str]:
+        """Progress facts for context-grounded questions ("where is the red block?")."""
+        ids = self.ids
+        out: dict[str, str] = {}
+        held = []
+        for b, uid in ids.blocks.items():
+            touch = self.contacts(uid)
+            bodies = {t[0] for t in touch}
+            links = {t[1] for t in touch if t[0] == ids.table}
+            others = [
+                o
+                for o, u in ids.blocks.items()
+                if u in bodies and self.block_pose(o)[0][2] < self.block_pose(b)[0][2]
+            ]
+            if ids.gripper in bodies and len(bodies) == 1:
+                where = "in the gripper"
+                held.append(b)
+            elif ids.links["drawer_link"] in links:
+                where = "in the drawer"
+            elif ids.links["plank_link"] in links:
+                where = "in the sliding cabinet"
+            elif others:
+                where = f"on the {others[0]} block"
+            elif -1 in links:
+                where = "on the table"
+            else:
+                where = "moving"
+            out[f"{b}_block"] = where
+        out["holding"] = f"the {held[0]} block" if held else "nothing"
+        out["drawer"] = "open" if self.joint("base__drawer") > 0.1 else "closed"
+        out["sliding_door"] = "left" if self.joint("base__slide") > S.SLIDER_LIMIT / 2 else "right"
+        out["lightbulb"] = "on" if self.lightbulb() else "off"
+        out["led"] = "on" if self._led else "off"
+        return out
+
+    # ------------------------------------------------------------------ observation
+    def _obs(self) -> dict[str, np.ndarray]:
+        obs = {"robot_obs": self.robot_obs(), "scene_obs": self.scene_obs()}
+        for cam in self.cameras:
+            obs[cam] = self.render(cam)
+        return obs
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        return {
+            "success": success,
+            "task": self.task,
+            "instruction": TASKS[self.task].instruction if self.task else None,
+            "steps": self._steps,
+        }
+
+    def render(self, camera: str = "rgb_static") -> np.ndarray:
+        """Render ``camera`` with TinyRenderer: uint8 [H, W, 3]."""
+        if camera not in CAMERAS:
+            raise EnvError(f"{ENV}: unknown camera {camera!r}; choose from {CAMERAS}")
+        size = self.sizes[camera]
+        if camera == "rgb_static":
+            view = p.computeViewMatrix(
+                (0.0, -1.0, 0.72), (0.0, 0.08, -0.02), (0, 0, 1), physicsClientId=self._client
+            )
+            proj = p.computeProjectionMatrixFOV(48, 1.0, 0.05, 5.0, physicsClientId=self._client)
+        else:
+            rot = np.asarray(p.getMatrixFromQuaternion(self.tcp_orn().tolist())).reshape(3, 3)
+            eye = self.tcp_pos() + rot @ np.array([0.035, 0.0, -0.075])
+            target = eye + rot @ np.array([-0.02, 0.0, 0.2])
+            view = p.computeViewMatrix(
+                eye.tolist(),
+                target.tolist(),
+                (rot @ np.array([1.0, 0, 0])).tolist(),
+                physicsClientId=self._client,
+            )
+            proj = p.computeProjectionMatrixFOV(75, 1.0, 0.01, 2.0, physicsClientId=self._client)
+        img = p.getCameraImage(
+            size,
+            size,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            shadow=0,
+            physicsClientId=self._client,
+        )[2]
+        return np.asarray(img, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy()
+
+    # ------------------------------------------------------------------ scene setup
+    def _set_gripper(self, pos: Sequence[float], yaw: float, open_: bool = True) -> None:
+        c, g = self._client, self.ids.gripper
+        self._target_pos = np.asarray(pos, dtype=np.float64)
+        self._target_rpy = np.array([math.pi, 0.0, yaw])
+        orn = p.getQuaternionFromEuler(self._target_rpy.tolist())
+        p.resetBasePositionAndOrientation(g, pos, orn, physicsClientId=c)
+        p.resetBaseVelocity(g, (0, 0, 0), (0, 0, 0), physicsClientId=c)
+        for j in (0, 1):
+            p.resetJointState(g, j, S.FINGER_LIMIT if open_ else 0.0, physicsClientId=c)
+        p.changeConstraint(
+            self.ids.constraint, list(pos), orn, maxForce=S.GRIPPER_FORCE, physicsClientId=c
+        )
+        self._grip = 1.0 if open_ else -1.0
+
+    def _place_block(self, block: str, pos: Sequence[float], yaw: float) -> None:
+        uid = self.ids.blocks[block]
+        p.resetBasePositionAndOrientation(
+            uid, list(pos), p.getQuaternionFromEuler((0, 0, yaw)), physicsClientId=self._client
+        )
+        p.resetBaseVelocity(uid, (0, 0, 0), (0, 0, 0), physicsClientId=self._client)
+
+    def _table_spot(self, taken: list[np.ndarray], min_dist: float = 0.11) -> np.ndarray:
+        for _ in range(500):
+            xy = np.array([self._rng.uniform(*S.BLOCK_AREA_X), self._rng.uniform(*S.BLOCK_AREA_Y)])
+            if all(np.linalg.norm(xy - t) >= min_dist for t in taken):
+                return xy
+        raise EnvError(
+            f"{ENV}: could not place blocks {min_dist} m apart; this is a bug in the layout"
+        )
+
+    def _realise(self, state: SymState) -> None:
+        """Put the physical scene into the CALVIN symbolic ``state`` (joints, lights, blocks)."""
+        c, t, j, rng = self._client, self.ids.table, self.ids.joints, self._rng
+        drawer = S.DRAWER_OPEN if state["drawer"] == "open" else S.DRAWER_CLOSED
+        slider = S.SLIDER_LEFT if state["slider"] == "left" else S.SLIDER_RIGHT
+        switch = S.SWITCH_LIMIT - 0.005 if state["lightbulb"] else 0.005
+        for name, q in (
+            ("base__drawer", drawer),
+            ("base__slide", slider),
+            ("base__switch", switch),
+            ("base__button", 0.0),
+        ):
+            p.resetJointState(t, j[name], q, physicsClientId=c)
+        self._led, self._button_down = int(state["led"]), False
+        self._set_gripper(
+            (rng.uniform(-0.05, 0.05), rng.uniform(-0.1, -0.04), rng.uniform(0.17, 0.22)),
+            rng.uniform(-0.2, 0.2),
+        )
+        taken: list[np.ndarray] = []
+        where = {b: state[f"{b}_block"] for b in S.BLOCKS}
+        order = sorted(S.BLOCKS, key=lambda b: where[b] == "stacked_top")  # bottoms before tops
+        drawer_slots = list(rng.permutation([-0.14, 0.0, 0.14]))
+        grasp = None
+        for b in order:
+            hz = S.BLOCK_HALF[b][2]
+            yaw = rng.uniform(-math.pi / 4, math.pi / 4)
+            loc = where[b]
+            if loc in ("table", "stacked_bottom", "grasped"):
+                xy = self._table_spot(taken)
+                taken.append(xy)
+                self._place_block(b, (xy[0], xy[1], hz + 1e-4), yaw)
+                grasp = b if loc == "grasped" else grasp
+            elif loc in ("slider_left", "slider_right"):
+                sign = -1 if loc == "slider_left" else 1
+                x = sign * rng.uniform(0.13, 0.19)
+                self._place_block(
+                    b, (x, rng.uniform(0.28, 0.31), S.PLANK_TOP + hz + 1e-4), rng.uniform(-0.3, 0.3)
+                )
+            elif loc == "drawer":
+                x = float(drawer_slots.pop())
+                y = S.TABLE_Y[0] - drawer + 0.11 + rng.uniform(-0.015, 0.015)
+                self._place_block(
+                    b, (x + rng.uniform(-0.02, 0.02), y, S.DRAWER_FLOOR_Z + hz + 1e-4), yaw
+                )
+            elif loc == "stacked_top":
+                below = next(o for o in S.BLOCKS if where[o] == "stacked_bottom")
+                pos, orn = self.block_pose(below)
+                top = pos[2] + S.BLOCK_HALF[below][2] + hz + 1e-4
+                self._place_block(b, (pos[0], pos[1], top), S.yaw_of(orn) + rng.uniform(-0.2, 0.2))
+            else:
+                raise EnvError(f"{ENV}: unknown block location {loc!r} in state {state}")
+        for name in ("base__drawer", "base__slide", "base__switch"):
+            p.setJointMotorControl2(
+                t, j[name], p.VELOCITY_CONTROL, targetVelocity=0, force=2.0, physicsClientId=c
+            )
+        p.setJointMotorControl2(
+            t,
+            j["base__button"],
+            p.POSITION_CONTROL,
+            targetPosition=0.0,
+            force=3.0,
+            physicsClientId=c,
+        )
+        self._simulate(30)
+        if grasp is not None:
+            self._pregrasp(grasp)
+        self._start = None
+        self._steps = 0
+
+    def _pregrasp(self, block: str) -> None:
+        """Reach a "grasped" start state physically: run the lift expert (not part of the episode)."""
+        from .experts import ScriptedExpert
+
+        task, keep = self.task, self._task_serial
+        self.set_task(f"lift_{block}_block_table")
+        expert = ScriptedExpert(self)
+        for _ in range(EP_LEN):
+            self._apply(np.clip(expert(None), -1, 1))
+            if self.success() and expert.done:
+                break
+        else:
+            raise EnvError(
+                f"{ENV}: could not pre-grasp the {block} block for a grasped start state (seed {self.seed})"
+            )
+        self.task, self._task_serial = task, keep
+
+    # ------------------------------------------------------------------ experts, data
+    def scripted_expert(self) -> Callable[[Any], np.ndarray]:
+        """A waypoint policy ``obs -> action [7]`` using privileged state; it re-plans whenever the
+        task changes (``reset``/``set_task``), so one expert serves a whole chain."""
+        from .experts import ScriptedExpert
+
+        return ScriptedExpert(self)
+
+    def record(
+        self,
+        policy: Callable[[Any], Any] | None = None,
+        seed: int | None = None,
+        max_steps: int | None = None,
+    ) -> Episode:
+        """Roll out ``policy`` (default: the scripted expert) from ``reset(seed)`` until success or
+        ``max_steps``; frames hold the observation before each action."""
+        obs, _ = self.reset(seed=seed)
+        policy = policy or self.scripted_expert()
+        frames: dict[str, list[np.ndarray]] = {c: [] for c in self.cameras}
+        actions, states, facts = [], [], []
+        success = False
+        for _ in range(max_steps or self.max_steps):
+            for c in self.cameras:
+                frames[c].append(obs[c])
+            states.append({"robot_obs": obs["robot_obs"], "scene_obs": obs["scene_obs"]})
+            facts.append(self.facts())
+            action = np.asarray(policy(obs), dtype=np.float64)
+            actions.append(action)
+            obs, _, terminated, truncated, info = self.step(action)
+            if terminated or truncated:
+                success = bool(info["success"])
+                break
+        return Episode(
+            env=ENV,
+            task=str(self.task),
+            instruction=self.instruction,
+            seed=-1 if seed is None else int(seed),
+            frames={c: np.stack(v) for c, v in frames.items()},
+            actions=np.stack(actions),
+            states=states,
+            facts=facts,
+            success=success,
+            steps=len(actions),
+            control_hz=self.control_hz,
+            info={"final_facts": self.facts()},
+        )
+
+    def defective_instructions(self, rng: np.random.Generator) -> list[DefectiveInstruction]:
+        """Infeasible instructions for this scene, one or more of each of the four kinds."""
+        from .defective import defective_instructions
+
+        return defective_instructions(rng, self)
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if self._client is not None and self._client >= 0:
+            try:
+                p.disconnect(physicsClientId=self._client)
+            except p.error:
+                pass
+            self._client = -1
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+_START_STATES: dict[str, list[SymState]] = {}
+
+
+def _start_states(task: str) -> list[SymState]:
+    if task not in _START_STATES:
+        _START_STATES[task] = start_states_for(task)
+    return _START_STATES[task]

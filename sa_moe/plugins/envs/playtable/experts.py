@@ -1,0 +1,451 @@
+"""Scripted experts for every play-table task: waypoint state machines over privileged state.
+
+An expert plans from the state at the start of a (sub)task: first a *prelude* that leaves
+whatever the previous subtask left (back out of the cabinet, up from the drawer, put down a block
+the task does not need), then the task's waypoints. Actions track the env's commanded TCP target,
+so a waypoint is reached exactly; a waypoint completes when the actual TCP is within tolerance, or
+when the gripper is blocked (pressing a limit), or after its step budget.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..base import EnvError
+from . import scene as S
+
+if TYPE_CHECKING:
+    from .env import PlayTableEnv
+
+OPEN, CLOSE = 1.0, -1.0
+SAFE_Z = 0.15  # carrying height over the table
+PUSH_Z = 0.035  # TCP height when pushing (fingertips 2 cm above the table)
+IN_CABINET_Y = 0.16
+
+
+@dataclass
+class Waypoint:
+    """Go to ``pos`` [3] with TCP yaw ``yaw`` and gripper command ``grip``; hold ``wait`` steps."""
+
+    pos: np.ndarray
+    yaw: float
+    grip: float
+    tol: float = 0.005
+    wait: int = 0
+    budget: int = 90
+    speed: float = 1.0
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def grasp_yaw(block_yaw: float, prefer: float) -> float:
+    """TCP yaw aligning the fingers with the block's faces, nearest to ``prefer``."""
+    cands = [_wrap(block_yaw + k * math.pi / 2) for k in range(4)]
+    return min(cands, key=lambda c: abs(_wrap(c - prefer)))
+
+
+def _extent(block: str, yaw: float) -> float:
+    """Half extent of a block along a world axis when turned by ``yaw``."""
+    h = S.BLOCK_HALF[block][0]
+    return h * (abs(math.cos(yaw)) + abs(math.sin(yaw)))
+
+
+class ScriptedExpert:
+    """Policy ``obs -> action [7]`` for ``env``'s current task; re-plans when the task changes."""
+
+    def __init__(self, env: PlayTableEnv) -> None:
+        self.env = env
+        self._serial: int | None = None
+        self._plan: list[Waypoint] = []
+        self._i = 0
+        self._t = 0
+        self._still = 0
+        self._last = np.zeros(3)
+
+    def reset(self) -> None:
+        """Forget the plan (the next call re-plans)."""
+        self._serial = None
+
+    @property
+    def done(self) -> bool:
+        """Whether every waypoint of the current plan has been reached."""
+        return self._serial is not None and self._i >= len(self._plan)
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        """Next action [7] (the observation is not needed: the expert reads privileged state)."""
+        env = self.env
+        if self._serial != env._task_serial:
+            self._plan = plan(env)
+            self._serial, self._i, self._t, self._still = env._task_serial, 0, 0, 0
+            self._last = env.tcp_pos()
+        tcp = env.tcp_pos()
+        while self._i < len(self._plan) and self._reached(self._plan[self._i], tcp):
+            self._i, self._t, self._still = self._i + 1, 0, 0
+        self._still = self._still + 1 if np.linalg.norm(tcp - self._last) < 2e-4 else 0
+        self._last = tcp
+        self._t += 1
+        if self._i >= len(self._plan):
+            wp = (
+                self._plan[-1]
+                if self._plan
+                else Waypoint(env._target_pos.copy(), env._target_rpy[2], env._grip)
+            )
+            return self._action(Waypoint(env._target_pos.copy(), wp.yaw, wp.grip))
+        return self._action(self._plan[self._i])
+
+    def _reached(self, wp: Waypoint, tcp: np.ndarray) -> bool:
+        env = self.env
+        if self._t > wp.budget:
+            return True
+        if self._t < wp.wait:
+            return False
+        target_ok = (
+            np.linalg.norm(wp.pos - env._target_pos) < 1e-6
+            and abs(_wrap(wp.yaw - env._target_rpy[2])) < 1e-3
+        )
+        if not target_ok:
+            return False
+        return np.linalg.norm(wp.pos - tcp) < wp.tol or (self._still >= 4 and self._t > 3)
+
+    def _action(self, wp: Waypoint) -> np.ndarray:
+        env = self.env
+        a = np.zeros(7)
+        a[:3] = np.clip((wp.pos - env._target_pos) / 0.02, -wp.speed, wp.speed)
+        a[3] = np.clip(_wrap(math.pi - env._target_rpy[0]) / 0.05, -1, 1)
+        a[4] = np.clip(-env._target_rpy[1] / 0.05, -1, 1)
+        a[5] = np.clip(_wrap(wp.yaw - env._target_rpy[2]) / 0.05, -1, 1)
+        a[6] = wp.grip
+        return a
+
+
+# -------------------------------------------------------------------------------------- planning
+def _wp(x: float, y: float, z: float, yaw: float, grip: float, **kw: Any) -> Waypoint:
+    return Waypoint(np.array([x, y, z], dtype=np.float64), yaw, grip, **kw)
+
+
+class _Planner:
+    def __init__(self, env: PlayTableEnv) -> None:
+        self.env = env
+        self.pos = env._target_pos.copy()
+        self.yaw = float(env._target_rpy[2])
+        self.grip = env._grip
+        self.wps: list[Waypoint] = []
+
+    def go(
+        self,
+        x: float,
+        y: float,
+        z: float,
+        yaw: float | None = None,
+        grip: float | None = None,
+        **kw: Any,
+    ) -> None:
+        self.yaw = self.yaw if yaw is None else yaw
+        self.grip = self.grip if grip is None else grip
+        self.pos = np.array([x, y, z])
+        self.wps.append(_wp(x, y, z, self.yaw, self.grip, **kw))
+
+    def gripper(self, grip: float, wait: int = 12) -> None:
+        self.go(*self.pos, grip=grip, wait=wait, budget=wait + 20)
+
+    def up(self, z: float = SAFE_Z) -> None:
+        self.go(self.pos[0], self.pos[1], max(z, self.pos[2]))
+
+    # --- state helpers
+    def held(self) -> str | None:
+        env = self.env
+        for b, uid in env.ids.blocks.items():
+            if env.ids.gripper in {c[0] for c in env.contacts(uid)} and env._grip < 0:
+                return b
+        return None
+
+    def block(self, b: str) -> tuple[np.ndarray, float]:
+        pos, orn = self.env.block_pose(b)
+        return pos, S.yaw_of(orn)
+
+    def free_table_spot(self, avoid: str | None, near: np.ndarray) -> np.ndarray:
+        others = [self.block(o)[0][:2] for o in S.BLOCKS if o != avoid]
+        xs = np.linspace(S.BLOCK_AREA_X[0], S.BLOCK_AREA_X[1], 9)
+        ys = np.linspace(S.BLOCK_AREA_Y[0], S.BLOCK_AREA_Y[1], 5)
+        best, score = None, -1.0
+        for x in xs:
+            for y in ys:
+                xy = np.array([x, y])
+                d = min([np.linalg.norm(xy - o) for o in others] + [1.0])
+                if d < 0.12:
+                    continue
+                s = -np.linalg.norm(xy - near[:2])
+                if best is None or s > score:
+                    best, score = xy, s
+        if best is None:
+            raise EnvError("playtable expert: no free spot on the table to put a block down")
+        return best
+
+    # --- primitives
+    def prelude(self, keep: str | None) -> None:
+        """Leave the previous subtask's pose; put down a held block unless it is ``keep``-able."""
+        tcp = self.env.tcp_pos()
+        self.pos = self.env._target_pos.copy()
+        if tcp[1] > IN_CABINET_Y and tcp[2] < S.CAB_TOP + 0.03:
+            self.go(tcp[0], 0.10, tcp[2])
+        held = self.held()
+        if held is not None and keep != "held":
+            touching = {c[0] for c in self.env.contacts(self.env.ids.blocks[held])} - {
+                self.env.ids.gripper
+            }
+            if touching:  # resting on something (e.g. after a rotation): just let go
+                self.gripper(OPEN, wait=10)
+            else:
+                self.up()
+                spot = self.free_table_spot(held, self.pos)
+                self.put_down(held, spot[0], spot[1], S.BLOCK_HALF[held][2])
+        self.up()
+
+    def pick(self, b: str, lift: float, where: str = "top") -> None:
+        pos, byaw = self.block(b)
+        hz = S.BLOCK_HALF[b][2]
+        if where == "cabinet":
+            yaw = grasp_yaw(byaw, math.pi / 2)
+            z = pos[2]
+            self.go(pos[0], 0.10, max(self.pos[2], SAFE_Z), yaw=yaw, grip=OPEN)
+            self.go(pos[0], 0.10, z + 0.004)
+            self.go(pos[0], pos[1], z + 0.004, tol=0.004)
+            self.go(pos[0], pos[1], z, tol=0.003)
+            self.gripper(CLOSE)
+            self.go(pos[0], pos[1], z + lift, speed=0.5)
+            return
+        prefer = math.pi / 2 if where == "drawer" else 0.0
+        yaw = grasp_yaw(byaw, prefer)
+        grasp_z = pos[2] + max(0.0, hz - 0.02) * 0.5
+        self.go(
+            pos[0],
+            pos[1],
+            max(pos[2] + hz + 0.08, self.pos[2] if where != "drawer" else 0.1),
+            yaw=yaw,
+            grip=OPEN,
+        )
+        self.go(pos[0], pos[1], grasp_z + 0.03)
+        self.go(pos[0], pos[1], grasp_z, tol=0.003, speed=0.5)
+        self.gripper(CLOSE)
+        self.go(pos[0], pos[1], pos[2] + lift, speed=0.6)
+
+    def put_down(
+        self,
+        b: str,
+        x: float,
+        y: float,
+        z_center: float,
+        block_yaw: float | None = None,
+        tcp_yaw: float | None = None,
+    ) -> None:
+        """Carry the held block ``b`` over (x, y) and release it with its centre at ``z_center``,
+        turned to ``block_yaw`` (mod 90 degrees) or with the TCP at ``tcp_yaw``."""
+        bpos, byaw = self.block(b)
+        dz = bpos[2] - self.env.tcp_pos()[2]
+        yaw = tcp_yaw
+        if block_yaw is not None:
+            yaw = _wrap(self.yaw + _wrap(grasp_yaw(block_yaw, byaw) - byaw))
+        self.up()
+        self.go(x, y, self.pos[2], yaw=yaw)
+        self.go(x, y, z_center - dz + 0.02)
+        self.go(x, y, z_center - dz + 0.006, tol=0.003, speed=0.4)
+        self.gripper(OPEN, wait=10)
+        self.go(x, y, self.pos[2] + 0.06)
+
+    def push(self, b: str, axis: int, dist: float) -> None:
+        """Push block ``b`` by ``dist`` along world ``axis`` (0: x, 1: y) with closed fingers."""
+        pos, byaw = self.block(b)
+        ext = _extent(b, byaw) + 0.024
+        start = pos.copy()
+        start[axis] -= math.copysign(ext, dist)
+        end = start.copy()
+        end[axis] += dist
+        yaw = 0.0 if axis == 0 else math.pi / 2
+        self.up()
+        self.go(start[0], start[1], SAFE_Z, yaw=yaw, grip=CLOSE)
+        self.go(start[0], start[1], PUSH_Z, tol=0.004)
+        self.go(end[0], end[1], PUSH_Z, speed=0.5, tol=0.004)
+        self.go(end[0], end[1], SAFE_Z)
+
+
+def plan(env: PlayTableEnv) -> list[Waypoint]:
+    """Waypoints solving ``env.task`` from the current physical state."""
+    task = env.task
+    if task is None:
+        raise EnvError("playtable expert: no task set; call env.reset() or env.set_task(name)")
+    pl = _Planner(env)
+    needs_held = task in ("place_in_slider", "place_in_drawer", "stack_block")
+    pl.prelude("held" if needs_held else None)
+    parts = task.split("_")
+    if task.startswith("rotate_"):
+        b, side = parts[1], parts[3]
+        pos, byaw = pl.block(b)
+        pl.pick(b, 0.02)
+        pl.go(
+            *pl.pos,
+            yaw=_wrap(pl.yaw + (math.pi / 2 if side == "left" else -math.pi / 2)),
+            tol=0.004,
+            budget=80,
+        )
+        pl.go(pos[0], pos[1], pos[2] + 0.002, tol=0.003, speed=0.4)
+        pl.gripper(OPEN, wait=10)
+        pl.up()
+    elif task.startswith("push_") and task != "push_into_drawer":
+        b, side = parts[1], parts[3]
+        pl.push(b, 0, 0.14 if side == "right" else -0.14)
+    elif task in ("move_slider_left", "move_slider_right"):
+        q = env.joint("base__slide")
+        knob_x = (S.CAB_X[1] - 0.02) / 2 - q
+        left = task == "move_slider_left"
+        y, z = S.DOOR_Y - 0.027, S.KNOB_Z
+        start = knob_x + (0.035 if left else -0.035)
+        end = (
+            (knob_x - (S.SLIDER_LIMIT - q) - 0.02 + 0.035) if left else (knob_x + q + 0.02 - 0.035)
+        )
+        pl.up(0.3)
+        pl.go(start, y, 0.3, yaw=math.pi / 2, grip=CLOSE)
+        pl.go(start, y, z, tol=0.004)
+        pl.go(end, y, z, speed=0.6, budget=120)
+        pl.go(end, y - 0.06, z)
+        pl.up()
+    elif task in ("open_drawer", "close_drawer"):
+        q = env.joint("base__drawer")
+        face = S.TABLE_Y[0] - q
+        z = S.HANDLE_Z + 0.004
+        pl.up()
+        if task == "open_drawer":
+            y0 = face - S.HANDLE_GAP / 2
+            pl.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
+            pl.go(0.0, y0, z, tol=0.004, speed=0.6)
+            pl.go(0.0, y0 - (S.DRAWER_OPEN - q) - 0.03, z, speed=0.5, budget=120)
+            pl.go(*pl.pos[:2], SAFE_Z)
+        else:
+            y0 = face - S.HANDLE_GAP - 0.012 - 0.025
+            pl.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
+            pl.go(0.0, y0, z, tol=0.004, speed=0.6)
+            pl.go(0.0, S.TABLE_Y[0] - S.HANDLE_GAP - 0.012 - 0.015, z, speed=0.6, budget=120)
+            pl.go(0.0, pl.pos[1] - 0.05, z)
+            pl.up()
+    elif task.startswith("lift_"):
+        b, where = parts[1], parts[3]
+        if where == "slider":
+            pl.pick(b, 0.045, "cabinet")
+            pl.go(pl.pos[0], 0.10, pl.pos[2])
+        else:
+            pl.pick(b, 0.10, "drawer" if where == "drawer" else "top")
+            pl.up()
+    elif task == "place_in_slider":
+        b = pl.held()
+        if b is None:
+            raise EnvError("playtable expert: place_in_slider needs a grasped block")
+        side = -1 if env.joint("base__slide") < S.SLIDER_LIMIT / 2 else 1  # the open side
+        others = [pl.block(o)[0] for o in S.BLOCKS if o != b]
+        xs = [side * x for x in (0.16, 0.22, 0.10)]
+        x = max(xs, key=lambda x: min([abs(x - o[0]) + (0 if o[1] > 0.2 else 1) for o in others]))
+        bpos, _ = pl.block(b)
+        dz = bpos[2] - env.tcp_pos()[2]
+        yaw = grasp_yaw(pl.yaw, math.pi / 2)
+        zc = S.PLANK_TOP + S.BLOCK_HALF[b][2]
+        pl.up()
+        pl.go(x, 0.10, pl.pos[2], yaw=yaw)
+        pl.go(x, 0.10, zc - dz + 0.012)
+        pl.go(x, 0.29, zc - dz + 0.012, tol=0.004)
+        pl.go(x, 0.29, zc - dz + 0.005, tol=0.003, speed=0.4)
+        pl.gripper(OPEN, wait=10)
+        pl.go(x, 0.10, pl.pos[2])
+        pl.up()
+    elif task == "place_in_drawer":
+        b = pl.held()
+        if b is None:
+            raise EnvError("playtable expert: place_in_drawer needs a grasped block")
+        q = env.joint("base__drawer")
+        inside = [pl.block(o)[0][0] for o in S.BLOCKS if o != b and pl.block(o)[0][2] < 0]
+        x = max((-0.12, 0.0, 0.12), key=lambda x: min([abs(x - o) for o in inside] + [1.0]))
+        yaw = grasp_yaw(pl.yaw, math.pi / 2)
+        pl.put_down(
+            b, x, S.TABLE_Y[0] - q + 0.11, S.DRAWER_FLOOR_Z + S.BLOCK_HALF[b][2], tcp_yaw=yaw
+        )
+        pl.up()
+    elif task == "stack_block":
+        b = pl.held()
+        if b is None:
+            raise EnvError("playtable expert: stack_block needs a grasped block")
+        tid = env.ids.table
+        base = [o for o in S.BLOCKS if o != b and (tid, -1) in env.contacts(env.ids.blocks[o])]
+        if not base:
+            raise EnvError("playtable expert: stack_block needs another block on the table")
+        o = min(base, key=lambda o: np.linalg.norm(pl.block(o)[0][:2] - env.tcp_pos()[:2]))
+        opos, oyaw = pl.block(o)
+        pl.put_down(
+            b, opos[0], opos[1], opos[2] + S.BLOCK_HALF[o][2] + S.BLOCK_HALF[b][2], block_yaw=oyaw
+        )
+        pl.up()
+    elif task == "unstack_block":
+        uids = {u: n for n, u in env.ids.blocks.items()}
+        top = next(
+            (
+                n
+                for n, u in env.ids.blocks.items()
+                if {c[0] for c in env.contacts(u)} and {c[0] for c in env.contacts(u)} <= set(uids)
+            ),
+            None,
+        )
+        if top is None:
+            raise EnvError("playtable expert: unstack_block needs a stacked block")
+        pl.pick(top, 0.08)
+        pl.up()
+        spot = pl.free_table_spot(top, pl.pos)
+        pl.put_down(top, spot[0], spot[1], S.BLOCK_HALF[top][2])
+        pl.up()
+    elif task in ("turn_on_lightbulb", "turn_off_lightbulb"):
+        q = env.joint("base__switch")
+        knob_y = S.SWITCH_XY[1] + q
+        on = task == "turn_on_lightbulb"
+        d = 0.0125 + 0.01 + 0.012
+        y0 = knob_y - d if on else knob_y + d
+        y1 = S.SWITCH_XY[1] + (S.SWITCH_LIMIT + 0.01 - d if on else -0.01 + d)
+        pl.up()
+        pl.go(S.SWITCH_XY[0], y0, SAFE_Z, yaw=0.0, grip=CLOSE)
+        pl.go(S.SWITCH_XY[0], y0, 0.03, tol=0.004)
+        pl.go(S.SWITCH_XY[0], y1, 0.03, speed=0.5, budget=60)
+        pl.up()
+    elif task in ("turn_on_led", "turn_off_led"):
+        pl.up()
+        pl.go(S.BUTTON_XY[0], S.BUTTON_XY[1], SAFE_Z, yaw=0.0, grip=CLOSE)
+        pl.go(S.BUTTON_XY[0], S.BUTTON_XY[1], S.BUTTON_TOP + 0.02, tol=0.004)
+        pl.go(
+            S.BUTTON_XY[0],
+            S.BUTTON_XY[1],
+            S.BUTTON_TOP + 0.015 - S.BUTTON_LIMIT - 0.01,
+            speed=0.3,
+            budget=40,
+        )
+        pl.go(S.BUTTON_XY[0], S.BUTTON_XY[1], SAFE_Z)
+    elif task == "push_into_drawer":
+        tid = env.ids.table
+        cands = [b for b in S.BLOCKS if env.contacts(env.ids.blocks[b]) == {(tid, -1)}]
+        if not cands:
+            raise EnvError("playtable expert: push_into_drawer needs a block lying on the table")
+        b = cands[0]
+        pos, byaw = pl.block(b)
+        lim = 0.15
+        if abs(pos[0]) > lim:
+            pl.push(b, 0, math.copysign(abs(pos[0]) - 0.08, -pos[0]))
+            pos = pos.copy()
+            pos[0] = math.copysign(0.08, pos[0])
+        ext = _extent(b, byaw) + 0.024
+        y0, y1 = pos[1] + ext, S.TABLE_Y[0] - 0.04
+        pl.up()
+        pl.go(pos[0], y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
+        pl.go(pos[0], y0, PUSH_Z, tol=0.004)
+        pl.go(pos[0], y1, PUSH_Z, speed=0.5, tol=0.004)
+        pl.go(pos[0], y1, SAFE_Z)
+    else:
+        raise EnvError(f"playtable expert: no expert for task {task!r}")
+    return pl.wps
