@@ -42,8 +42,9 @@ def fake_dist(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Calla
         (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
         eps = "".join(f"{k} = {v}\n" for k, v in entry_points.items())
         (info / "entry_points.txt").write_text(f"[sa_moe]\n{eps}")
-        if extra_path is not None:
+        if extra_path is not None:  # the distribution's code lives elsewhere (a src/ layout)
             monkeypatch.syspath_prepend(str(extra_path))
+            written.extend(p.name for p in extra_path.iterdir() if p.is_dir())
         reset_plugin_manager()
         return site
 
