@@ -1,0 +1,22 @@
+"""Registers the vision modality's image tokenizers with ``sa_moe.registry``."""
+
+from __future__ import annotations
+
+from sa_moe.registry import hookimpl
+
+
+@hookimpl
+def sa_moe_register_tokenizers(register) -> None:
+    """``emu3_vq`` (transformers' Emu3VQVAE) and ``vqvae`` (our small VQ-VAE)."""
+    register(
+        "emu3_vq",
+        "sa_moe.plugins.vision.emu3:Emu3ImageTokenizer",
+        modality="vision",
+        description="Emu3's VQ-VAE (transformers Emu3VQVAE), spatial factor 8",
+    )
+    register(
+        "vqvae",
+        "sa_moe.plugins.vision.vqvae:VQImageTokenizer",
+        modality="vision",
+        description="small VQ-VAE trainable on CPU (python -m sa_moe.plugins.vision.train_vqvae)",
+    )
