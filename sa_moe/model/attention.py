@@ -90,11 +90,13 @@ def joint_layer(
     mask: bool [B, 1, T, K] (True = attend) or None for plain causal attention.
     Returns the new residual streams, hidden[e] -> [N_e, hidden_e].
     """
-    qs, ks, vs = [], [], []
+    # Per expert: [N_e, heads + 2 * kv_heads, head_dim] = rotated q | rotated k | v, so that one
+    # gather puts all three in sequence order.
+    parts: list[torch.Tensor | None] = []
     n_heads = n_kv = head_dim = 0
     for layer, h, (cos, sin), n in zip(layers, hidden, rope, routing.counts, strict=True):
         if n == 0:
-            qs.append(None), ks.append(None), vs.append(None)
+            parts.append(None)
             continue
         attn = layer.self_attn
         head_dim = attn.head_dim
@@ -104,18 +106,11 @@ def joint_layer(
         v = attn.v_proj(x).view(n, -1, head_dim)
         if getattr(attn, "q_norm", None) is not None:  # Qwen3-style per-head norms
             q, k = attn.q_norm(q), attn.k_norm(k)
-        qs.append(apply_rope(q, cos, sin))
-        ks.append(apply_rope(k, cos, sin))
-        vs.append(v)
         n_heads, n_kv = q.shape[1], k.shape[1]
+        parts.append(torch.cat([apply_rope(torch.cat([q, k], 1), cos, sin), v], 1))
 
-    def seq_order(parts: list[torch.Tensor | None], heads: int) -> torch.Tensor:
-        x = routing.merge(parts)  # [B*T, heads, head_dim]
-        return x.view(batch, seq, heads, head_dim).transpose(1, 2)
-
-    q = seq_order(qs, n_heads)
-    k = seq_order(ks, n_kv)
-    v = seq_order(vs, n_kv)
+    qkv = routing.merge(parts).view(batch, seq, n_heads + 2 * n_kv, head_dim).transpose(1, 2)
+    q, k, v = qkv.split([n_heads, n_kv, n_kv], dim=1)
     if cache is not None:
         k, v = cache.kv(layer_idx, k, v, write=write_cache)
     out = F.scaled_dot_product_attention(
