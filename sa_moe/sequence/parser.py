@@ -211,11 +211,14 @@ class BlockParser:
             return
         tok = self.action_tokenizer
         try:
-            if hasattr(tok, "try_decode"):
-                res = tok.try_decode(list(out.fast_ids), T, self.action_dim, strict=False)
-                if res.reason:
-                    out.problems.append(f"action: decode repaired the chunk: {res.reason}")
+            if hasattr(tok, "try_decode"):  # FastActionTokenizer: say why a chunk was repaired
+                res = tok.try_decode(list(out.fast_ids), T, self.action_dim, strict=True)
                 actions = res.actions
+                if actions is None:
+                    out.problems.append(
+                        f"action: malformed FAST ids ({res.reason}); decoded leniently"
+                    )
+                    actions = tok.decode(list(out.fast_ids), T, self.action_dim)
             else:
                 actions = tok.decode(list(out.fast_ids), time_horizon=T, action_dim=self.action_dim)
         except Exception as exc:  # noqa: BLE001 - a bad chunk must not end the session

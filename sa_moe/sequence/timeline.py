@@ -174,7 +174,7 @@ def text_blocks(
     for a, (ids, start) in enumerate(answers):
         ids = tuple(int(i) for i in ids)
         n_chunks = len(ids) // budget + 1  # the +1 holds the trailing <|silence|>
-        if not 0 <= start or start + n_chunks > num_blocks:
+        if start < 0 or start + n_chunks > num_blocks:
             raise ValueError(
                 f"text_blocks: answer {a} ({len(ids)} ids, {n_chunks} blocks of {budget}) starting "
                 f"at block {start} does not fit in {num_blocks} blocks; add blocks or start earlier"

@@ -4,10 +4,10 @@ import torch
 from sa_moe.sequence import (
     BlockEvents,
     EpisodeTimeline,
-    SequenceBuildError,
     SequenceBuilder,
-    layout_1s,
+    SequenceBuildError,
     layout_048s,
+    layout_1s,
     text_blocks,
 )
 

@@ -1,3 +1,4 @@
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -12,8 +13,8 @@ from sa_moe.sequence import (
     LayoutError,
     SpecialTokenError,
     TimeBlockLayout,
-    layout_1s,
     layout_048s,
+    layout_1s,
     layout_preset,
 )
 from sa_moe.sequence import tokens as tk
@@ -97,9 +98,10 @@ def test_variants_differ_only_in_routing(variant):
     assert lay.experts == order
     assert [s.expert for s in lay.all_segments] == experts
     base = layout_1s(variant="two")
-    strip = lambda layout: [
-        s.__class__(**{**s.__dict__, "expert": "x"}) for s in layout.all_segments
-    ]  # noqa: E731
+
+    def strip(layout):
+        return [replace(s, expert="x") for s in layout.all_segments]
+
     assert strip(lay) == strip(base)
     assert TimeBlockLayout.from_config(lay.to_config()) == lay
 
