@@ -205,7 +205,9 @@ def run_hydra_command(name: str, argv: Sequence[str]) -> int:
         command(cfg)
 
     old = sys.argv
-    sys.argv = [f"sa-moe {name}", *_QUIET, *argv]
+    given = {a.split("=", 1)[0] for a in argv}
+    quiet = [q for q in _QUIET if q.split("=", 1)[0] not in given]
+    sys.argv = [f"sa-moe {name}", *argv, *quiet]
     try:
         task()
     finally:

@@ -11,6 +11,7 @@ defaults:
   - size: tiny
   - layout: ellsa_1s
   - train: stage2
+  - env: tabletop
   - experiment: null
 
 # which experiment was composed (each experiment sets it)
@@ -31,9 +32,9 @@ model:
 
 experts: {}              # name -> expert/*.yaml
 modalities: {}           # name -> modality/*.yaml
-tokenizers: {}           # name -> tokenizer/*.yaml
+tokenizers:              # name -> tokenizer/*.yaml
+  text: ${size.text_tokenizer}
 encoders: {}             # name -> encoder/*.yaml
-env: null                # env/*.yaml
 
 hydra:
   job:

@@ -44,6 +44,10 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "sa_moe.experts.plugin",
 )
 BUILTIN_PACKAGE = "sa-moe"
+#: plural spellings (as in the hook names) accepted for each kind: "envs" -> "env"
+KIND_ALIASES: dict[str, str] = {
+    hook.removeprefix("sa_moe_register_"): kind for kind, hook in hookspecs.KIND_HOOKS.items()
+}
 DISABLE_AUTOLOAD_ENV = "SA_MOE_DISABLE_PLUGIN_AUTOLOAD"
 
 
@@ -270,8 +274,9 @@ class PluginManager:
         return self._registries
 
     def registry(self, kind: str) -> Registry[Any]:
-        """The registry of ``kind`` (one of ``hookspecs.KINDS``)."""
+        """The registry of ``kind`` (one of ``hookspecs.KINDS``; the hooks' plurals also work)."""
         regs = self.registries
+        kind = KIND_ALIASES.get(kind, kind)
         if kind not in regs:
             raise UnknownPluginError("plugin kind", kind, regs)
         return regs[kind]

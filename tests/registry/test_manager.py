@@ -200,9 +200,12 @@ def test_misspelled_hook_is_reported_with_suggestion() -> None:
     )
 
 
-def test_unknown_kind_did_you_mean() -> None:
-    with pytest.raises(UnknownPluginError, match=r"unknown plugin kind 'envs'; did you mean 'env'"):
-        PluginManager(builtins=(), autoload_entry_points=False).available("envs")
+def test_unknown_kind_did_you_mean_and_plural_aliases() -> None:
+    pm = PluginManager(builtins=(), autoload_entry_points=False)
+    with pytest.raises(UnknownPluginError, match=r"unknown plugin kind 'evn'; did you mean 'env'"):
+        pm.available("evn")
+    assert pm.registry("envs") is pm.registry("env")
+    assert pm.registry("modalities") is pm.registry("modality")
 
 
 def test_builtin_modules_missing_are_skipped_existing_broken_ones_reported(

@@ -11,3 +11,7 @@ encoder_presets:
   mamba_streaming: paper
   causal_transformer: large
 lora_rank: 256
+# the text tokenizer of the text-side expert: the speech LLM's own (Llama-3.1)
+text_tokenizer:
+  _plugin_: hf_text
+  directory: ${paths.speech_llm}

@@ -65,3 +65,6 @@ encoder_presets:
   mamba_streaming: tiny
   causal_transformer: tiny
 lora_rank: 8
+# the text tokenizer of the text-side expert: the embedded BPE (1173 ids < vocab 2048 above)
+text_tokenizer:
+  _plugin_: default_text

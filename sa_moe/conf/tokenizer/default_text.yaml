@@ -1,0 +1,2 @@
+# The embedded default text tokenizer: byte-level BPE trained on the shipped corpus (no download).
+_plugin_: default_text
