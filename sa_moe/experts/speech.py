@@ -201,13 +201,13 @@ class SpeechExpert(nn.Module):
 
     def _check_block(self, audio: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(np.asarray(audio) if isinstance(audio, np.ndarray) else audio)
-        squeeze = x.ndim == 1
-        x = x[None] if squeeze else x
+        shape = tuple(x.shape)
+        x = x[None] if x.ndim == 1 else x
         n = self.block.block_samples
         if x.ndim != 2 or x.shape[-1] != n:
             raise AudioError(
                 f"a speech block must be [{n}] or [batch, {n}] samples ({self.block.block_seconds} s at "
-                f"{self.block.sample_rate} Hz), got shape {tuple(x.shape)}; cut the stream with "
+                f"{self.block.sample_rate} Hz), got shape {shape}; cut the stream with "
                 f"chunk_blocks(audio, {self.block.block_seconds}) (it pads the last block with zeros)"
             )
         for i, row in enumerate(x):
