@@ -1,8 +1,10 @@
 """Rendered simulator frames for training and testing image tokenizers.
 
-A procedural MuJoCo tabletop (table, back wall, primitive objects in random colours and places,
-a two-finger mocap gripper, a front camera with a little jitter), rendered headless with EGL. Real
-rendered frames with lighting and perspective, cheap enough to make thousands on a CPU.
+Two sources, both rendered headless with MuJoCo (EGL): ``tabletop_env_frames`` records scripted
+episodes of the project's LIBERO-like ``TabletopEnv`` (front and wrist cameras), and
+``render_tabletop_frames`` draws independent random scenes of a small procedural tabletop (table,
+wall, primitive objects in random colours and places, a two-finger mocap gripper, a jittered front
+camera) for when the scene itself should vary frame to frame.
 """
 
 from __future__ import annotations
@@ -112,3 +114,34 @@ def render_tabletop_frames(n: int, size: int = 64, *, seed: int = 0) -> np.ndarr
     finally:
         renderer.close()
     return frames
+
+
+def tabletop_env_frames(
+    n: int,
+    size: int = 64,
+    *,
+    seed: int = 0,
+    cameras: tuple[str, ...] = ("agentview", "robot0_eye_in_hand"),
+    action_repeat: int = 2,
+) -> np.ndarray:
+    """Frames of scripted episodes in ``TabletopEnv`` (the LIBERO-like simulator).
+
+    Cycles over every suite and task, initial state ``seed + k`` for the k-th visit, and keeps
+    every recorded observation of the chosen cameras until n frames: uint8 [n, size, size, 3].
+    """
+    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+
+    combos = [(s, t) for s in SUITES for t in range(len(TASKS[s]))]
+    out: list[np.ndarray] = []
+    visit = 0
+    while sum(len(f) for f in out) < n:
+        suite, task = combos[visit % len(combos)]
+        env = TabletopEnv(suite, task, image_size=size, cameras=cameras)
+        try:
+            ep = env.record(seed=(seed + visit // len(combos)) % env.num_init_states,
+                            action_repeat=action_repeat)  # fmt: skip
+        finally:
+            env.close()
+        out.extend(ep.frames[c] for c in cameras)
+        visit += 1
+    return np.concatenate(out)[:n]

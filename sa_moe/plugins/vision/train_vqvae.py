@@ -1,7 +1,7 @@
 """Train our VQ-VAE on rendered tabletop frames and report reconstruction error.
 
 ``python -m sa_moe.plugins.vision.train_vqvae --size 64 --steps 1500 --out runs/vq64`` renders
-frames, trains, prints the report (held-out MSE against the per-pixel mean-image baseline) and
+frames (scripted ``TabletopEnv`` episodes by default), trains, prints the report (held-out MSE against the per-pixel mean-image baseline) and
 saves the tokenizer with the report in its ``config.json``. ``train_vqvae`` is the same as a
 function for the CLI or tests.
 """
@@ -123,10 +123,16 @@ def train_vqvae(
 
 def main(argv: list[str] | None = None) -> VQTrainReport:
     """CLI: render frames, train, report, save."""
-    from sa_moe.plugins.vision.frames import render_tabletop_frames
+    from sa_moe.plugins.vision.frames import render_tabletop_frames, tabletop_env_frames
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", type=int, default=64, help="frame size in pixels (64 or 128)")
+    p.add_argument(
+        "--source",
+        choices=("tabletop", "procedural"),
+        default="tabletop",
+        help="TabletopEnv scripted episodes, or random procedural scenes",
+    )
     p.add_argument("--frames", type=int, default=2000, help="training frames to render")
     p.add_argument("--eval-frames", type=int, default=200)
     p.add_argument("--steps", type=int, default=1500)
@@ -139,8 +145,13 @@ def main(argv: list[str] | None = None) -> VQTrainReport:
     p.add_argument("--out", default=None, help="directory to save the trained tokenizer")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    train = render_tabletop_frames(a.frames, a.size, seed=a.seed)
-    held_out = render_tabletop_frames(a.eval_frames, a.size, seed=a.seed + 10_000)
+    if a.source == "tabletop":
+        # held out: other initial states (seeds 25..) of the same tasks
+        train = tabletop_env_frames(a.frames, a.size, seed=a.seed)
+        held_out = tabletop_env_frames(a.eval_frames, a.size, seed=a.seed + 25)
+    else:
+        train = render_tabletop_frames(a.frames, a.size, seed=a.seed)
+        held_out = render_tabletop_frames(a.eval_frames, a.size, seed=a.seed + 10_000)
     cfg = VQVAEConfig(codebook_size=a.codebook_size, channels=a.channels)
     tok, report = train_vqvae(
         train,

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from sa_moe.plugins.vision import ImageTokenizer, ImageTokenizerError, VQImageTokenizer, VQVAEConfig
-from sa_moe.plugins.vision.frames import render_tabletop_frames
+from sa_moe.plugins.vision.frames import render_tabletop_frames, tabletop_env_frames
 from sa_moe.plugins.vision.train_vqvae import (
     mean_image_baseline_mse,
     reconstruction_mse,
@@ -15,7 +15,8 @@ SMALL = VQVAEConfig(codebook_size=128, channels=32)
 
 @pytest.fixture(scope="module")
 def frames() -> tuple[np.ndarray, np.ndarray]:
-    return render_tabletop_frames(400, 64, seed=0), render_tabletop_frames(64, 64, seed=99)
+    """Scripted TabletopEnv episodes (front + wrist camera); held out: other initial states."""
+    return tabletop_env_frames(400, 64, seed=0), tabletop_env_frames(64, 64, seed=25)
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +28,10 @@ def trained(frames):
 def test_rendered_frames_are_real_scenes(frames):
     train, _ = frames
     assert train.shape == (400, 64, 64, 3) and train.dtype == np.uint8
-    np.testing.assert_array_equal(render_tabletop_frames(3, 64, seed=0), train[:3])
-    assert not np.array_equal(train[0], train[1])
-    assert train.std() > 20  # table, wall, floor, objects: not a flat image
+    assert train.std() > 20  # table, objects, gripper: not a flat image
+    proc = render_tabletop_frames(8, 64, seed=0)
+    np.testing.assert_array_equal(render_tabletop_frames(3, 64, seed=0), proc[:3])
+    assert not np.array_equal(proc[0], proc[1]) and proc.std() > 20
 
 
 def test_grid_shapes_and_interface():
