@@ -144,6 +144,7 @@ class _Stream:
     label: list[int] = field(default_factory=list)
     spans: dict[tuple[int, str], Span] = field(default_factory=dict)
     chunks: list[tuple[int, int, int, str, torch.Tensor | int]] = field(default_factory=list)
+    offset: int = 0  # position of the first row
 
 
 class SequenceBuilder:
@@ -233,6 +234,49 @@ class SequenceBuilder:
             currents.append(current)
         return self._collate(streams, currents)
 
+    def block_rows(
+        self,
+        events: BlockEvents,
+        block: int,
+        start_position: int,
+        *,
+        stop_at: str | None = "text_out",
+        prompt_ids: Sequence[int] | None = None,
+    ) -> SequenceBatch:
+        """The rows the runtime appends for one block (B = 1), without rebuilding the history.
+
+        Emits the block's segments in order, up to and including the start token of ``stop_at``
+        (the first generated segment; None = the whole block, outputs included), at positions
+        ``start_position, start_position + 1, ...``. With ``prompt_ids`` the prompt segment comes
+        first (the stream's first block). Equals the matching columns of ``build`` for the same
+        timeline when ``start_position`` is where the block starts in the full stream.
+        """
+        if stop_at is not None:
+            self.layout.segment(stop_at)
+        st = _Stream(offset=int(start_position))
+        if prompt_ids is not None:
+            if self.layout.prompt is None:
+                raise SequenceBuildError(
+                    f"block_rows: prompt_ids given but layout {self.layout.name!r} has no prompt"
+                )
+            self._emit(st, self.layout.prompt, PROMPT_BLOCK, [int(i) for i in prompt_ids], 0)
+        self._emit_block(st, events, int(block), stop_at, 0)
+        keep_all, self.apply_history = self.apply_history, False
+        try:
+            return self._collate([st], [int(block)])
+        finally:
+            self.apply_history = keep_all
+
+    def forced_start(self, segment: str) -> tuple[int, int, int]:
+        """``(token_id, route_id, segment_tag)`` of a segment's start token, e.g. the forced
+        ``<|action_start|>`` after the text segment ends."""
+        seg = self.layout.segment(segment)
+        return (
+            self.token_ids.id(seg.expert, seg.start_token),
+            self.layout.expert_index(seg.expert),
+            self.layout.tag(segment),
+        )
+
     # -- one item -----------------------------------------------------------------------------
     def _stream(
         self, tl: EpisodeTimeline, current: int, prefix_of: str | None, item: int
@@ -246,21 +290,26 @@ class SequenceBuilder:
             raise SequenceBuildError(
                 f"timeline {item} has prompt_ids but layout {layout.name!r} has no prompt segment"
             )
-        known = {s.name for s in layout.segments}
         for b in range(current + 1):
-            ev = tl.blocks[b]
-            extra = (set(ev.images) | set(ev.extra)) - known
-            if extra:
-                raise SequenceBuildError(
-                    f"timeline {item} block {b}: content for unknown segment(s) {sorted(extra)}; "
-                    f"layout {layout.name!r} has {sorted(known)}"
-                )
-            for seg in layout.segments:
-                if b == current and seg.name == prefix_of:
-                    self._emit_start(st, seg, b)
-                    break
-                self._emit(st, seg, b, self._content(seg, ev, b, item), item)
+            self._emit_block(st, tl.blocks[b], b, prefix_of if b == current else None, item)
         return st
+
+    def _emit_block(
+        self, st: _Stream, ev: BlockEvents, b: int, stop_at: str | None, item: int
+    ) -> None:
+        layout = self.layout
+        known = {s.name for s in layout.segments}
+        extra = (set(ev.images) | set(ev.extra)) - known
+        if extra:
+            raise SequenceBuildError(
+                f"timeline {item} block {b}: content for unknown segment(s) {sorted(extra)}; "
+                f"layout {layout.name!r} has {sorted(known)}"
+            )
+        for seg in layout.segments:
+            if seg.name == stop_at:
+                self._emit_start(st, seg, b)
+                return
+            self._emit(st, seg, b, self._content(seg, ev, b, item), item)
 
     def _content(
         self, seg: Segment, ev: BlockEvents, block: int, item: int
@@ -395,7 +444,7 @@ class SequenceBuilder:
                 {
                     "input_ids": torch.tensor(st.ids, dtype=torch.long)[keep],
                     "expert_ids": torch.tensor(st.expert, dtype=torch.long)[keep],
-                    "position_ids": torch.arange(len(st.ids), dtype=torch.long)[keep],
+                    "position_ids": (torch.arange(len(st.ids)) + st.offset)[keep],
                     "embed_mask": torch.tensor(st.embed, dtype=torch.bool)[keep],
                     "labels": label[keep],
                     "block_ids": block[keep],

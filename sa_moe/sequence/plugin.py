@@ -2,30 +2,31 @@
 
 from __future__ import annotations
 
-from sa_moe.registry import hookimpl
+from sa_moe.registry import Register, hookimpl
+
+_WHERE = "sa_moe.sequence.modality"
 
 
 @hookimpl
-def sa_moe_register_modalities(register):  # noqa: ANN001 - pluggy passes the host's callback
-    """Register the speech, image, text and action modality specs (``ModalitySpec``)."""
-    where = "sa_moe.sequence.modality"
-    register(
-        "speech",
-        f"{where}:SPEECH",
-        description="speech input: encoder embeddings, <|speech_start|>..<|speech_end|>",
-    )
+def sa_moe_register_modalities(register: Register) -> None:
+    """Register the image, text and action ``ModalitySpec``s.
+
+    ``speech`` is registered by ``sa_moe.plugins.speech.plugin`` (the speech expert), and a second
+    registration of the name would be a conflict for both plugins; its spec is
+    ``sa_moe.sequence.modality.SPEECH``.
+    """
     register(
         "image",
-        f"{where}:IMAGE",
-        description="image input: VQ token ids, <|image_start|>..<|image_end|>",
+        f"{_WHERE}:IMAGE",
+        description="image input: VQ token ids between <|image_start|> and <|image_end|>",
     )
     register(
         "text",
-        f"{where}:TEXT",
-        description="text output: ids or <|silence|>, <|text_start|>..<|text_end|>",
+        f"{_WHERE}:TEXT",
+        description="text output: up to a budget of ids or <|silence|>, <|text_start|>..<|text_end|>",
     )
     register(
         "action",
-        f"{where}:ACTION",
-        description="action output: FAST ids, <|action_start|>..<|action_end|>",
+        f"{_WHERE}:ACTION",
+        description="action output: FAST ids between <|action_start|> and <|action_end|>",
     )

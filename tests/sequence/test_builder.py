@@ -312,3 +312,40 @@ def test_image_id_offset_maps_raw_codes():
         EpisodeTimeline([BlockEvents(speech=0, images={"image_front": [0, 7]}, action_ids=[5])])
     )
     assert render(batch, table)[2:6] == ["A:<boi>", "A:1000", "A:1007", "A:<eoi>"]
+
+
+def test_block_rows_equal_the_full_streams_columns():
+    lay = layout_1s()
+    b, table = builder(lay)
+    tl = EpisodeTimeline.from_parts(
+        3, speech=[E(5), E(5), E(4)], images={"image_front": [[1, 2]] * 3, "image_wrist": [[3]] * 3},
+        answers=[([5, 6], 1)], actions=[[1990], [1991, 1992], [1993]], prompt_ids=[9, 8],
+    )  # fmt: skip
+    full = SequenceBuilder(lay, table, apply_history=False).build(tl)
+    fields = (
+        "input_ids",
+        "expert_ids",
+        "position_ids",
+        "embed_mask",
+        "labels",
+        "block_ids",
+        "segment_ids",
+    )
+    for k in range(3):
+        first = full.spans[(0, -1, "prompt")] if k == 0 else full.spans[(0, k, "speech_in")]
+        end = full.spans[(0, k, "text_out")][0] + 1  # through <|text_start|>
+        rows = b.block_rows(tl.blocks[k], k, first[0], prompt_ids=tl.prompt_ids if k == 0 else None)
+        for f in fields:
+            want = getattr(full, f)[:, first[0] : end].clone()
+            if f == "labels":
+                want[0, -1] = -100  # the prefix ends at <|text_start|>: nothing follows it yet
+            assert torch.equal(getattr(rows, f), want), (k, f)
+        assert torch.equal(rows.embeds[0], tl.blocks[k].speech)
+        whole = b.block_rows(
+            tl.blocks[k], k, first[0], stop_at=None, prompt_ids=tl.prompt_ids if k == 0 else None
+        )
+        stop = full.spans[(0, k, "action_out")][1]
+        assert torch.equal(whole.input_ids, full.input_ids[:, first[0] : stop])
+        assert torch.equal(whole.labels, full.labels[:, first[0] : stop])
+    boa, route, tag = b.forced_start("action_out")
+    assert (boa, route, tag) == (table.id("action", "<|action_start|>"), 1, lay.tag("action_out"))
