@@ -58,3 +58,19 @@ def test_searchpath_plugin_is_discoverable_by_hydra() -> None:
     register_searchpath_plugin()  # idempotent
     found = Plugins.instance().discover(SearchPathPlugin)
     assert found.count(SaMoeSearchPathPlugin) == 1
+
+
+def test_hydra_plugin_scan_finds_the_namespace_module() -> None:
+    """Hydra's own scanner (what it runs over the installed ``hydra_plugins`` namespace) finds
+    ``hydra_plugins/sa_moe_searchpath`` and our class in it."""
+    import sys
+    import types
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "hydra_plugins"
+    namespace = types.SimpleNamespace(__path__=[str(root)], __name__="hydra_plugins")
+    try:
+        found, _ = Plugins._scan_all_plugins(modules=[namespace])
+    finally:
+        sys.modules.pop("hydra_plugins.sa_moe_searchpath", None)
+    assert SaMoeSearchPathPlugin in found
