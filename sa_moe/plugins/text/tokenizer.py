@@ -2,8 +2,8 @@
 
 The embedded default is a byte-level BPE trained with ``tokenizers`` on the corpus shipped in
 ``sa_moe/data/corpus`` and saved as a ``PreTrainedTokenizerFast`` in ``sa_moe/data/tokenizer``, so
-runtime never trains. It carries ELLSA's layout tokens as atomic special tokens; a layout with
-other names adds them through ``TextTokenizer.add_special_tokens``.
+runtime never trains. It carries the layout's tokens (``sa_moe.sequence.tokens``) as atomic special
+tokens; a layout with other names adds them through ``TextTokenizer.add_special_tokens``.
 """
 
 from __future__ import annotations
@@ -15,24 +15,13 @@ from pathlib import Path
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 
 from sa_moe.plugins.text.corpus import corpus_texts
+from sa_moe.sequence.tokens import ALL_SPECIAL_TOKENS
 
 EOS_TOKEN = "<|endoftext|>"
 PAD_TOKEN = "<|pad|>"
-# Boundary and control tokens of ELLSA's time block (FACTS.md): prompt, speech, image, text,
-# action, and the silence token.
-LAYOUT_TOKENS = (
-    "<bop>",
-    "<eop>",
-    "<bos>",
-    "<eos>",
-    "<boi>",
-    "<eoi>",
-    "<bot>",
-    "<eot>",
-    "<boa>",
-    "<eoa>",
-    "<silence>",
-)
+# The time-block layout's boundary and control tokens (``<|text_end|>``, ``<|silence|>``, ...;
+# the paper's ``<eot>``, ``<silence>``, ...), in the layout's order.
+LAYOUT_TOKENS: tuple[str, ...] = tuple(ALL_SPECIAL_TOKENS)
 DEFAULT_VOCAB_SIZE = 2048
 
 

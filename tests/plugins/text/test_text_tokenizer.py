@@ -12,6 +12,7 @@ from sa_moe.plugins.text import (
     read_table,
     train_default_text_tokenizer,
 )
+from sa_moe.sequence.tokens import ACTION_START, SILENCE, TEXT_END, TEXT_START
 
 
 @pytest.fixture(scope="module")
@@ -50,21 +51,21 @@ def test_layout_tokens_are_atomic(tok):
     ids = [tok.token_id(t) for t in LAYOUT_TOKENS]
     assert ids == list(range(2, 2 + len(LAYOUT_TOKENS)))  # after <|endoftext|>, <|pad|>
     assert (tok.eos_token_id, tok.pad_token_id) == (0, 1)
-    text = "<bot>Sure, I will.<silence><eot><boa>"
+    text = f"{TEXT_START}Sure, I will.{SILENCE}{TEXT_END}{ACTION_START}"
     out = tok.encode(text)
-    assert out[0] == tok.token_id("<bot>") and out[-1] == tok.token_id("<boa>")
-    assert out[-3:-1] == [tok.token_id("<silence>"), tok.token_id("<eot>")]
+    assert out[0] == tok.token_id(TEXT_START) and out[-1] == tok.token_id(ACTION_START)
+    assert out[-3:-1] == [tok.token_id(SILENCE), tok.token_id(TEXT_END)]
     assert tok.decode(out) == text
     assert tok.decode(out, skip_special_tokens=True) == "Sure, I will."
     # a broken tag is ordinary text, not the special token
-    assert tok.token_id("<eot>") not in tok.encode("<eo t>")
+    assert tok.token_id(TEXT_END) not in tok.encode(TEXT_END[:-2] + " |>")
 
 
 def test_add_special_tokens_keeps_existing_ids():
     t = TextTokenizer.default()
     n = t.vocab_size
-    ids = t.add_special_tokens(["<eot>", "<|user|>", "<|user|>", "<img_pad>"])
-    assert ids[0] == t.token_id("<eot>") == 9
+    ids = t.add_special_tokens([TEXT_END, "<|user|>", "<|user|>", "<img_pad>"])
+    assert ids[0] == t.token_id(TEXT_END) == 2 + LAYOUT_TOKENS.index(TEXT_END)
     assert ids[1] == ids[2] == n and ids[3] == n + 1
     assert t.vocab_size == n + 2
     assert t.encode("a<|user|>b") == [*t.encode("a"), n, *t.encode("b")]
@@ -84,7 +85,7 @@ def test_retraining_reproduces_the_shipped_files(tmp_path):
 def test_save_and_load_local_dir(tok, tmp_path):
     tok.save_pretrained(tmp_path)
     again = TextTokenizer.from_pretrained(tmp_path)
-    text = "put the bowl on the plate<eot>"
+    text = f"put the bowl on the plate{TEXT_END}"
     assert again.encode(text) == tok.encode(text)
 
 
