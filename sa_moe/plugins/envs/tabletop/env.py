@@ -114,31 +114,31 @@ def quat_yaw(q: np.ndarray) -> float:
 
 
 def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    """An offscreen renderer; EGL first (MUJOCO_GL), then OSMesa, else a clear error."""
+    """An offscreen renderer: MuJoCo's GL backend (MUJOCO_GL, EGL by default), then EGL, then
+    OSMesa (for a process that imported mujoco before MUJOCO_GL was set), else a clear error."""
     import os
 
+    from mujoco.rendering.classic import gl_context
+
+    errors = []
     try:
         return mujoco.Renderer(model, size, size)
-    except Exception as first:  # noqa: BLE001 - GL backends raise many kinds of errors
-        backend = os.environ.get("MUJOCO_GL", "")
-        if backend != "osmesa":
-            try:
-                from mujoco.osmesa import GLContext
-                from mujoco.rendering.classic import gl_context
-
-                gl_context.GLContext = GLContext
-                return mujoco.Renderer(model, size, size)
-            except Exception as second:  # noqa: BLE001
-                raise EnvError(
-                    f"tabletop: cannot create an offscreen OpenGL context (MUJOCO_GL={backend!r}: "
-                    f"{first}; OSMesa fallback: {second}). Install EGL (libegl1) or OSMesa "
-                    "(apt-get install libosmesa6; MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa), or "
-                    "pass image_size=None for the state-only mode"
-                ) from second
-        raise EnvError(
-            f"tabletop: cannot create an OSMesa context ({first}); install libosmesa6 or pass "
-            "image_size=None for the state-only mode"
-        ) from first
+    except Exception as e:  # noqa: BLE001 - GL backends raise many kinds of errors
+        errors.append(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: {e}")
+    for backend in ("egl", "osmesa"):
+        try:
+            module = __import__(f"mujoco.{backend}", fromlist=["GLContext"])
+            gl_context.GLContext = module.GLContext
+            return mujoco.Renderer(model, size, size)
+        except Exception as e:  # noqa: BLE001
+            errors.append(f"{backend}: {e}")
+    raise EnvError(
+        "tabletop: cannot create an offscreen OpenGL context ("
+        + "; ".join(errors)
+        + "). Install EGL (libegl1) or OSMesa (apt-get install libosmesa6; MUJOCO_GL=osmesa "
+        "PYOPENGL_PLATFORM=osmesa), set MUJOCO_GL before mujoco is first imported, or pass "
+        "image_size=None for the state-only mode"
+    )
 
 
 class TabletopEnv:

@@ -1,0 +1,310 @@
+"""The LIBERO-like MuJoCo tabletop: suites, conventions, scripted experts, predicates, episodes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sa_moe.plugins.envs.base import EnvError, Episode
+from sa_moe.plugins.envs.tabletop import (
+    MAX_STEPS,
+    NUM_INIT_STATES,
+    SUITES,
+    TASKS,
+    GoalSyntaxError,
+    TabletopEnv,
+    parse_goal,
+)
+from sa_moe.plugins.envs.tabletop.env import mujoco  # imported after MUJOCO_GL is set
+from sa_moe.plugins.envs.tabletop.suites import initial_layout
+
+ALL_TASKS = [(s, t.index) for s in SUITES for t in TASKS[s]]
+
+
+@pytest.fixture(scope="module")
+def rendered_env():
+    env = TabletopEnv(suite="spatial", task=0, image_size=64)
+    yield env
+    env.close()
+
+
+# ----------------------------------------------------------------------------- suites & language
+
+
+def test_four_suites_with_libero_step_limits_and_paraphrases():
+    assert SUITES == ("spatial", "object", "goal", "long")
+    assert MAX_STEPS == {"spatial": 220, "object": 280, "goal": 300, "long": 520}
+    assert NUM_INIT_STATES == 50
+    for suite in SUITES:
+        assert len(TASKS[suite]) >= 10
+        names = [t.name for t in TASKS[suite]]
+        assert len(set(names)) == len(names)
+        for t in TASKS[suite]:
+            assert len(set(t.instructions)) >= 3
+            assert str(parse_goal(str(t.goal))) == str(t.goal)
+    # spatial: same objects, different layouts; goal: same scene, different goals
+    assert len({tuple(sorted(t.objects.items())) for t in TASKS["spatial"]}) == 1
+    assert len({t.goal_text for t in TASKS["spatial"]}) == 1
+    assert len({tuple(sorted(t.objects.items())) for t in TASKS["goal"]}) == 1
+    assert len({t.goal_text for t in TASKS["goal"]}) == len(TASKS["goal"])
+    # object: a different target object per task; long: two goal terms per task
+    assert len({t.goal.terms[0].args[0] for t in TASKS["object"]}) == len(TASKS["object"])
+    assert all(len(t.goal.terms) == 2 for t in TASKS["long"])
+
+
+def test_goal_parser_round_trip_and_errors():
+    g = parse_goal("(And (In black_bowl_1 cabinet_drawer) (Close cabinet_drawer))")
+    assert [(t.op, t.args) for t in g.terms] == [
+        ("In", ("black_bowl_1", "cabinet_drawer")),
+        ("Close", ("cabinet_drawer",)),
+    ]
+    assert g.objects() == {"black_bowl_1", "cabinet_drawer"}
+    assert parse_goal("(TurnOn stove)").terms[0].op == "TurnOn"
+    with pytest.raises(GoalSyntaxError, match="unknown predicate 'Under'"):
+        parse_goal("(And (Under a b))")
+    with pytest.raises(GoalSyntaxError, match="On takes 2"):
+        parse_goal("(And (On a))")
+    with pytest.raises(GoalSyntaxError, match="unbalanced"):
+        parse_goal("(And (On a b)")
+
+
+def test_fifty_distinct_initial_states_per_task():
+    for suite, idx in [("spatial", 4), ("object", 3), ("goal", 0), ("long", 9)]:
+        spec = TASKS[suite][idx]
+        layouts = [initial_layout(spec, s) for s in range(NUM_INIT_STATES)]
+        keys = {tuple(round(p.x, 6) for p in lay.poses.values() if p.on is None) for lay in layouts}
+        assert len(keys) == NUM_INIT_STATES
+        assert initial_layout(spec, 7).poses == layouts[7].poses
+
+
+def test_unknown_suite_task_and_camera_are_clear_errors():
+    with pytest.raises(EnvError, match="unknown suite 'libero_90'.*spatial, object, goal, long"):
+        TabletopEnv(suite="libero_90", task=0, image_size=None)
+    with pytest.raises(EnvError, match=r"out of range.*\(0\.\.9\)"):
+        TabletopEnv(suite="goal", task=10, image_size=None)
+    with pytest.raises(EnvError, match="no task 'fly'"):
+        TabletopEnv(suite="goal", task="fly", image_size=None)
+    with pytest.raises(EnvError, match="unknown camera"):
+        TabletopEnv(suite="goal", task=0, image_size=64, cameras=("frontview",))
+
+
+# ----------------------------------------------------------------------------- conventions
+
+
+def test_action_convention_libero_delta_scaling():
+    env = TabletopEnv(suite="goal", task=0, image_size=None)
+    obs, _ = env.reset(seed=0)
+    p0 = obs["robot0_eef_pos"].copy()
+    obs, *_ = env.step([1.0, 0, 0, 0, 0, 0, -1])
+    np.testing.assert_allclose(obs["robot0_eef_pos"] - p0, [0.05, 0, 0], atol=1e-9)
+    obs, *_ = env.step([0, -2.0, 0.5, 0, 0, 0, -1])  # clipped to -1
+    np.testing.assert_allclose(obs["robot0_eef_pos"] - p0, [0.05, -0.05, 0.025], atol=1e-9)
+    obs, *_ = env.step([0, 0, 0, 0, 0, 1.0, -1])  # +0.5 rad about z
+    x, y, z, w = obs["robot0_eef_quat"]
+    assert math.isclose(2 * math.atan2(z, w), 0.5, abs_tol=1e-9)
+    assert abs(x) < 1e-12 and abs(y) < 1e-12
+    for _ in range(20):  # the workspace keeps the pads above the table
+        obs, *_ = env.step([0, 0, -1, 0, 0, 0, -1])
+    assert math.isclose(obs["robot0_eef_pos"][2], 0.021)
+    # gripper: -1 open (fingers at 0.06 m), +1 closed (near 0), LIBERO-style (left, -right)
+    np.testing.assert_allclose(obs["robot0_gripper_qpos"], [0.06, -0.06], atol=2e-3)
+    for _ in range(4):
+        obs, *_ = env.step([0, 0, 1, 0, 0, 0, 1])
+    assert np.all(np.abs(obs["robot0_gripper_qpos"]) < 5e-3)
+    assert set(obs) == {
+        "robot0_eef_pos",
+        "robot0_eef_quat",
+        "robot0_gripper_qpos",
+        "robot0_gripper_qvel",
+    }
+    env.close()
+
+
+def test_bad_actions_raise_clear_errors():
+    env = TabletopEnv(suite="spatial", task=0, image_size=None)
+    with pytest.raises(EnvError, match="reset"):
+        env.step(np.zeros(7))
+    env.reset(seed=0)
+    with pytest.raises(EnvError, match=r"shape \(7,\).*got \(6,\)"):
+        env.step(np.zeros(6))
+    with pytest.raises(EnvError, match=r"got \(2, 7\)"):
+        env.step(np.zeros((2, 7)))
+    with pytest.raises(EnvError, match="NaN or inf"):
+        env.step([0, 0, np.nan, 0, 0, 0, 1])
+    with pytest.raises(EnvError, match="NaN or inf"):
+        env.step([0, 0, 0, 0, 0, np.inf, 1])
+    env.close()
+    with pytest.raises(EnvError, match="closed"):
+        env.reset(seed=0)
+
+
+def test_images_have_the_right_shape_and_are_not_blank(rendered_env):
+    obs, _ = rendered_env.reset(seed=0)
+    front, wrist = obs["agentview_image"], obs["robot0_eye_in_hand_image"]
+    for img in (front, wrist):
+        assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+        assert img.std() > 15.0  # a scene, not a flat colour
+        assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20
+    assert not np.array_equal(front, wrist)
+    # the wrist camera moves with the gripper, the front camera sees the gripper move
+    obs2, *_ = rendered_env.step([1, 1, -1, 0, 0, 0, -1])
+    assert np.abs(obs2["robot0_eye_in_hand_image"].astype(int) - wrist).mean() > 3.0
+    assert np.abs(obs2["agentview_image"].astype(int) - front).mean() > 0.2
+
+
+def test_image_size_none_is_state_only():
+    env = TabletopEnv(suite="spatial", task=0, image_size=None)
+    assert env._renderer is None and env.cameras == ()
+    obs, _ = env.reset(seed=0)
+    assert not any(k.endswith("_image") for k in obs)
+    env.close()
+    env = TabletopEnv(suite="spatial", task=0, image_size=64, cameras=())
+    assert env._renderer is None
+    env.close()
+
+
+def test_same_seed_gives_identical_observations(rendered_env):
+    a, _ = rendered_env.reset(seed=5)
+    acts = np.random.default_rng(0).uniform(-1, 1, size=(15, 7))
+    traj_a = [rendered_env.step(x)[0] for x in acts]
+    b, _ = rendered_env.reset(seed=5)
+    traj_b = [rendered_env.step(x)[0] for x in acts]
+    for oa, ob in zip([a, *traj_a], [b, *traj_b], strict=True):
+        assert oa.keys() == ob.keys()
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
+    c, _ = rendered_env.reset(seed=6)
+    assert not np.array_equal(c["agentview_image"], a["agentview_image"])
+
+
+# ----------------------------------------------------------------------------- experts
+
+
+@pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
+def test_scripted_expert_solves_every_task(suite, task):
+    env = TabletopEnv(suite=suite, task=task, image_size=None)
+    for seed in (0, 1, 2):
+        ep = env.record(seed=seed)
+        assert ep.success, (suite, task, seed, ep.info["final_facts"])
+        assert ep.steps < MAX_STEPS[suite]
+        assert env.goal.holds(env)
+    env.close()
+
+
+def test_random_policy_almost_never_succeeds():
+    rng = np.random.default_rng(0)
+    wins, episodes = 0, 0
+    for suite, task in ALL_TASKS[::2]:
+        env = TabletopEnv(suite=suite, task=task, image_size=None)
+        ep = env.record(policy=lambda obs: rng.uniform(-1, 1, size=7), seed=0)
+        wins += ep.success
+        episodes += 1
+        env.close()
+    assert episodes == 20
+    assert wins <= 1, f"a random policy solved {wins}/{episodes} tasks"
+
+
+def test_expert_at_10hz_action_repeat():
+    env = TabletopEnv(suite="long", task=0, image_size=None)
+    ep = env.record(seed=3, action_repeat=2)
+    assert ep.success and ep.control_hz == 10.0
+    assert ep.info["control_steps"] <= 2 * ep.steps
+    env.close()
+
+
+# ----------------------------------------------------------------------------- episodes & facts
+
+
+def test_record_episode_frames_actions_states_and_facts():
+    env = TabletopEnv(suite="spatial", task=4, image_size=32)  # bowl starts in the drawer
+    ep = env.record(seed=0)
+    assert isinstance(ep, Episode) and ep.success and ep.env == "tabletop"
+    assert ep.task == "spatial/in_drawer" and ep.instruction == env.instruction
+    t = ep.steps
+    assert ep.frames["agentview"].shape == (t, 32, 32, 3)
+    assert ep.frames["robot0_eye_in_hand"].shape == (t, 32, 32, 3)
+    assert ep.actions.shape == (t, 7) and np.all(np.abs(ep.actions) <= 1.0)
+    assert len(ep.states) == len(ep.facts) == t and ep.control_hz == 20.0
+    bowl = [f["black_bowl_1"] for f in ep.facts]
+    held = [f["holding"] for f in ep.facts]
+    assert bowl[0] == "in the drawer" and held[0] == "nothing"
+    assert "in the gripper" in bowl
+    assert held[bowl.index("in the gripper")] == "the black bowl"
+    assert ep.info["final_facts"]["black_bowl_1"] == "on the plate"
+    assert ep.facts[0]["black_bowl_2"] == "on the table"
+    assert ep.facts[0]["drawer"] == "open" and ep.facts[0]["stove"] == "off"
+    # privileged states follow the episode
+    np.testing.assert_allclose(ep.states[0]["eef_pos"], [0.0, 0.02, 0.25])
+    assert ep.states[bowl.index("in the gripper")]["held"] == "black_bowl_1"
+    assert env.state()["held"] is None  # released on the plate
+    env.close()
+
+
+def test_long_task_progress_facts_track_both_terms():
+    env = TabletopEnv(suite="long", task=0, image_size=None)  # bowl in drawer, then close it
+    ep = env.record(seed=1)
+    assert ep.success
+    done = [f["done"] for f in ep.facts]
+    assert done[0] == "nothing yet"
+    assert "(In black_bowl_1 cabinet_drawer)" in done
+    assert ep.facts[0]["drawer"] == "open" and ep.info["final_facts"]["drawer"] == "closed"
+    assert ep.info["final_facts"]["black_bowl_1"] == "in the drawer"
+    env.close()
+
+
+def test_predicates_on_hand_placed_states():
+    env = TabletopEnv(suite="goal", task=3, image_size=None)
+    env.reset(seed=0)
+    d = env.data
+    bowl, cheese = env._qadr["black_bowl_1"], env._qadr["cream_cheese"]
+    plate = env.body_pos("plate")
+
+    def put(adr, xyz):
+        d.qpos[adr : adr + 3] = xyz
+        d.qpos[adr + 3 : adr + 7] = (1, 0, 0, 0)
+        d.qvel[:] = 0
+        mujoco.mj_forward(env.model, d)
+
+    put(bowl, (plate[0], plate[1], 0.0125))
+    assert env.is_on("black_bowl_1", "plate")
+    put(bowl, (plate[0] + 0.2, plate[1], 0.0125))  # off the plate's area
+    assert not env.is_on("black_bowl_1", "plate")
+    put(bowl, (plate[0], plate[1], 0.05))  # above it, not resting on it
+    assert not env.is_on("black_bowl_1", "plate")
+    put(bowl, (0.0, -0.15, 0.0))
+    put(cheese, (0.0, -0.15, 0.0085))
+    assert env.is_in("cream_cheese", "black_bowl_1")
+    assert env.location("cream_cheese") == "in the black bowl"
+    put(cheese, (0.0, -0.15, 0.06))
+    assert not env.is_in("cream_cheese", "black_bowl_1")
+    assert env.is_closed("cabinet_drawer") and env.is_turned_off("stove")
+    d.qpos[env._drawer_q] = 0.12
+    d.qpos[env._knob_q] = 1.0
+    assert env.is_open("cabinet_drawer") and env.is_turned_on("stove")
+    with pytest.raises(EnvError, match="unknown object 'banana'"):
+        env.is_on("banana", "plate")
+    env.close()
+
+
+# ----------------------------------------------------------------------------- registry
+
+
+def test_registered_as_env_plugin():
+    from sa_moe.registry import available, lookup
+
+    assert "tabletop" in available("env")
+    assert lookup("env", "tabletop") is TabletopEnv
+
+
+# ----------------------------------------------------------------------------- slow sweep
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
+def test_scripted_expert_full_sweep(suite, task):
+    env = TabletopEnv(suite=suite, task=task, image_size=None)
+    wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
+    env.close()
+    assert wins >= 45, f"{suite}/{task}: {wins}/50"
