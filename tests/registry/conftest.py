@@ -1,4 +1,4 @@
-"""Fixtures: fake installed distributions (real ``importlib.metadata`` discovery from a temp dir)."""
+"""Fixtures: fake installed distributions (real ``importlib.metadata`` discovery, temp dir)."""
 
 from __future__ import annotations
 

@@ -147,8 +147,8 @@ def test_paper_size_names_every_missing_checkpoint() -> None:
         build(compose(["experiment=ellsa_sva", "size=paper"]), parts=("model",))
     assert str(info.value) == (
         "experiment 'ellsa_sva' at size=paper loads local checkpoints that are not set: "
-        "paths.speech_llm, paths.univla_libero; pass each as paths.<key>=/local/save_pretrained/dir "
-        "(nothing is downloaded), or use size=tiny"
+        "paths.speech_llm, paths.univla_libero; pass each as "
+        "paths.<key>=/local/save_pretrained/dir (nothing is downloaded), or use size=tiny"
     )
     with pytest.raises(BuildError, match=r"paths.speech_llm='/nonexistent/llama' does not exist"):
         build(
@@ -195,7 +195,8 @@ def test_no_experiment_is_a_clear_error() -> None:
 def test_layout_expert_order_must_match_the_model() -> None:
     with pytest.raises(
         BuildError,
-        match=r"layout 'ellsa_1s' routes to experts \['speech', 'vision', 'action'\] but model.experts is \['speech', 'action'\]",
+        match=r"layout 'ellsa_1s' routes to experts \['speech', 'vision', 'action'\] "
+        r"but model.experts is \['speech', 'action'\]",
     ):
         build(compose(["experiment=ellsa", "layout.variant=sva"]), parts=("layout",))
 

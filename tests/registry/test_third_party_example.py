@@ -16,7 +16,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "third_party_plugin
 
 @pytest.fixture
 def touch_installed(fake_dist):
-    """sa-moe-touch as pip would leave it: a dist-info with its entry point, its code on sys.path."""
+    """sa-moe-touch as pip leaves it: a dist-info with its entry point, its code on sys.path."""
     fake_dist("sa-moe-touch", {}, {"touch": "sa_moe_touch.plugin"}, extra_path=EXAMPLE / "src")
 
 
