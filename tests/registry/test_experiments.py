@@ -220,3 +220,18 @@ def test_expert_interpolation_only_inside_build() -> None:
     cfg = OmegaConf.create({"x": "${expert:speech,hidden_size}"})
     with pytest.raises(Exception, match=r"resolved only inside sa_moe.build.build\(\)"):
         _ = cfg.x
+
+
+@pytest.mark.parametrize(
+    ("experiment", "env_class", "module"),
+    [
+        ("ellsa", "TabletopEnv", "sa_moe.plugins.envs.tabletop.env"),
+        ("ellsa_calvin", "PlayTableEnv", "sa_moe.plugins.envs.playtable.env"),
+    ],
+)
+def test_experiment_env_is_built_from_its_registered_name(experiment, env_class, module) -> None:
+    env = build(compose([f"experiment={experiment}"]), parts=("env",)).env
+    try:
+        assert (type(env).__name__, type(env).__module__) == (env_class, module)
+    finally:
+        env.close()
