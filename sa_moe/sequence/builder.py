@@ -232,7 +232,7 @@ class SequenceBuilder:
                 )
             streams.append(self._stream(tl, current, prefix_of, item=i))
             currents.append(current)
-        return self._collate(streams, currents)
+        return self._collate(streams, currents, self.apply_history)
 
     def block_rows(
         self,
@@ -248,7 +248,8 @@ class SequenceBuilder:
         Emits the block's segments in order, up to and including the start token of ``stop_at``
         (the first generated segment; None = the whole block, outputs included), at positions
         ``start_position, start_position + 1, ...``. With ``prompt_ids`` the prompt segment comes
-        first (the stream's first block). Equals the matching columns of ``build`` for the same
+        first: pass them (possibly empty) on the stream's first call when the layout has a prompt,
+        as ``build`` always emits the prompt segment. Equals the matching columns of ``build`` for the same
         timeline when ``start_position`` is where the block starts in the full stream.
         """
         if stop_at is not None:
@@ -261,11 +262,7 @@ class SequenceBuilder:
                 )
             self._emit(st, self.layout.prompt, PROMPT_BLOCK, [int(i) for i in prompt_ids], 0)
         self._emit_block(st, events, int(block), stop_at, 0)
-        keep_all, self.apply_history = self.apply_history, False
-        try:
-            return self._collate([st], [int(block)])
-        finally:
-            self.apply_history = keep_all
+        return self._collate([st], [int(block)], apply_history=False)
 
     def forced_start(self, segment: str) -> tuple[int, int, int]:
         """``(token_id, route_id, segment_tag)`` of a segment's start token, e.g. the forced
@@ -428,12 +425,14 @@ class SequenceBuilder:
         st.spans[(block, seg.name)] = (n0, len(st.ids))
 
     # -- batch --------------------------------------------------------------------------------
-    def _collate(self, streams: list[_Stream], currents: list[int]) -> SequenceBatch:
+    def _collate(
+        self, streams: list[_Stream], currents: list[int], apply_history: bool
+    ) -> SequenceBatch:
         rows = []
         for st, cur in zip(streams, currents, strict=True):
             block = torch.tensor(st.block, dtype=torch.long)
             tag = torch.tensor(st.tag, dtype=torch.long)
-            if self.apply_history:
+            if apply_history:
                 keep = self.policy.keep(block, tag, cur)
             else:
                 keep = torch.ones_like(block, dtype=torch.bool)
@@ -481,7 +480,7 @@ class SequenceBuilder:
                 if bool(keep[s]):
                     s2 = int(new_index[s]) + off
                     spans[(i, blk, name)] = (s2, s2 + (e - s))
-        embeds, sources = self._embeds(streams, currents)
+        embeds, sources = self._embeds(streams, currents, apply_history)
         return SequenceBatch(
             input_ids=out["input_ids"],
             expert_ids=out["expert_ids"],
@@ -499,13 +498,13 @@ class SequenceBuilder:
         )
 
     def _embeds(
-        self, streams: list[_Stream], currents: list[int]
+        self, streams: list[_Stream], currents: list[int], apply_history: bool
     ) -> tuple[dict[int, torch.Tensor], list[EmbedSource]]:
         per_expert: dict[int, list[torch.Tensor | int]] = {}
         sources: list[EmbedSource] = []
         for i, (st, cur) in enumerate(zip(streams, currents, strict=True)):
             for e, block, tag, name, content in st.chunks:
-                if self.apply_history and not self.policy.keeps(block, tag, cur):
+                if apply_history and not self.policy.keeps(block, tag, cur):
                     continue
                 count = content if isinstance(content, int) else int(content.shape[0])
                 sources.append(EmbedSource(i, block, name, count, e))

@@ -19,6 +19,12 @@ released action queue of 1 chunk) plus the action tokens block ``k`` is generati
 with ``current_block = k`` before or after appending block ``k`` gives the same cache, since
 rows of block ``k`` are always kept. The prompt (block -1) is never evicted. Rows whose segment
 tag is negative (padding) are kept: they are masked out anyway.
+
+The policy makes the *row sets* equal. Numerically, a cached runtime's surviving K/V rows were
+computed while rows evicted since were still visible (at layers > 0), whereas a training
+sequence laid out by the builder never saw them; only a backend that re-prefills the windowed
+context every block (the authors' way, ``SequenceBuilder.build(..., prefix_of="text_out")``)
+reproduces the training activations exactly.
 """
 
 from __future__ import annotations

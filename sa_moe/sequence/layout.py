@@ -387,7 +387,12 @@ class TimeBlockLayout:
         return self.with_experts({r: e for r, e in mapping.items() if r in roles}, order)
 
     def with_mode(self, mode: str) -> TimeBlockLayout:
-        """A copy in another mode (``default`` or ``speech_only``)."""
+        """A copy in another mode (``default`` or ``speech_only``), same segments.
+
+        The mode only decides which segments are active (``Segment.active_in``). The presets'
+        speech-only block also has other segments (one image slot, no windows), as released:
+        build it with ``layout_1s(mode="speech_only")``.
+        """
         return replace(self, mode=mode)
 
     def without_prompt(self) -> TimeBlockLayout:
@@ -527,56 +532,81 @@ def prompt_segment(**overrides: Any) -> Segment:
 
 
 def ellsa_segments(
-    speech: int, text: int, action_frames: int, image_tokens: int | None = 625
+    speech: int,
+    text: int,
+    action_frames: int,
+    image_tokens: int | None = 625,
+    mode: str = "default",
 ) -> tuple[Segment, ...]:
-    """ELLSA's block: speech in, front image, wrist image, text out, action out.
+    """ELLSA's block as released, per mode.
 
-    History as released: speech and text of every block; images and actions of the previous and
-    the current block (``history=2``). Images and actions are inactive in speech-only mode.
+    default: speech in, front image, wrist image, text out, action out. Speech and text of every
+    block are kept; images and actions of the previous and the current block (``history=2``).
+    speech_only: speech in, one image slot (``<|image_start|><|image_end|>`` unless a question
+    image is given, e.g. context-grounded VQA's first block), text out, dummy action out; the
+    released code keeps every block of it (no windows), so a question image stays visible.
     """
-    return (
-        Segment.of("speech_in", "speech", "input", speech, history=None, fill="empty"),
-        Segment.of(
-            "image_front", "image", "input", image_tokens, history=2, fill="empty",
-            active_in=("default",),
-        ),
-        Segment.of(
-            "image_wrist", "image", "input", image_tokens, history=2, fill="empty",
-            active_in=("default",),
-        ),
-        Segment.of("text_out", "text", "output", text, history=None, fill="silence"),
-        Segment.of(
-            "action_out", "action", "output", action_frames, history=2, fill="dummy_action",
-            fill_value=DUMMY_ACTION, active_in=("default",),
-        ),
-    )  # fmt: skip
+    if mode == "default":
+        return (
+            Segment.of("speech_in", "speech", "input", speech, history=None, fill="empty"),
+            Segment.of(
+                "image_front", "image", "input", image_tokens, history=2, fill="empty",
+                active_in=("default",),
+            ),
+            Segment.of(
+                "image_wrist", "image", "input", image_tokens, history=2, fill="empty",
+                active_in=("default",),
+            ),
+            Segment.of("text_out", "text", "output", text, history=None, fill="silence"),
+            Segment.of(
+                "action_out", "action", "output", action_frames, history=2, fill="dummy_action",
+                fill_value=DUMMY_ACTION, active_in=("default",),
+            ),
+        )  # fmt: skip
+    if mode == "speech_only":
+        return (
+            Segment.of("speech_in", "speech", "input", speech, history=None, fill="empty"),
+            Segment.of("image", "image", "input", image_tokens, history=None, fill="empty"),
+            Segment.of("text_out", "text", "output", text, history=None, fill="silence"),
+            Segment.of(
+                "action_out", "action", "output", action_frames, history=None,
+                fill="dummy_action", fill_value=DUMMY_ACTION, active_in=("default",),
+            ),
+        )  # fmt: skip
+    raise LayoutError(f"ellsa_segments: mode must be one of {MODES}, got {mode!r}")
+
+
+def _preset(
+    name: str,
+    seconds: float,
+    speech: int,
+    text: int,
+    frames: int,
+    mode: str,
+    variant: str,
+    prompt: bool,
+) -> TimeBlockLayout:
+    base = TimeBlockLayout(
+        block_seconds=seconds,
+        segments=ellsa_segments(speech=speech, text=text, action_frames=frames, mode=mode),
+        prompt=prompt_segment() if prompt else None,
+        mode=mode,
+        name=name if mode == "default" else f"{name}_{mode}",
+    )
+    return base.with_variant(variant)
 
 
 def layout_1s(mode: str = "default", variant: str = "two", prompt: bool = True) -> TimeBlockLayout:
     """ELLSA's 1 s block: 5 speech embeddings, front + wrist image (625 ids each), up to 8 text
-    ids or ``<|silence|>``, 10 action frames."""
-    base = TimeBlockLayout(
-        block_seconds=1.0,
-        segments=ellsa_segments(speech=5, text=8, action_frames=10),
-        prompt=prompt_segment() if prompt else None,
-        mode=mode,
-        name="ellsa_1s",
-    )
-    return base.with_variant(variant)
+    ids or ``<|silence|>``, 10 action frames (speech_only: one image slot, dummy actions)."""
+    return _preset("ellsa_1s", 1.0, 5, 8, 10, mode, variant, prompt)
 
 
 def layout_048s(
     mode: str = "default", variant: str = "two", prompt: bool = True
 ) -> TimeBlockLayout:
-    """The 0.48 s ablation block: 2 speech embeddings, both images, 4 text ids, 5 action frames."""
-    base = TimeBlockLayout(
-        block_seconds=0.48,
-        segments=ellsa_segments(speech=2, text=4, action_frames=5),
-        prompt=prompt_segment() if prompt else None,
-        mode=mode,
-        name="ellsa_048s",
-    )
-    return base.with_variant(variant)
+    """The 0.48 s ablation block: 2 speech embeddings, the images, 4 text ids, 5 action frames."""
+    return _preset("ellsa_048s", 0.48, 2, 4, 5, mode, variant, prompt)
 
 
 PRESETS = {"1s": layout_1s, "0.48s": layout_048s}

@@ -84,23 +84,23 @@ def test_golden_1s_speech_only():
     assert render(batch, table) == [
         "S:<bop>", "S:201", "S:<eop>",
         "S:<bos>", "S:@", "S:@", "S:@", "S:@", "S:@", "S:<eos>",
-        "A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>",
+        "A:<boi>", "A:<eoi>",
         "S:<bot>", "S:<silence>", "S:<eot>",
         "A:<boa>", "A:1900", "A:1901", "A:1902", "A:<eoa>",
         "S:<bos>", "S:@", "S:@", "S:@", "S:@", "S:@", "S:<eos>",
-        "A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>",
+        "A:<boi>", "A:<eoi>",
         "S:<bot>", "S:5", "S:6", "S:7", "S:8", "S:9", "S:10", "S:11", "S:12", "S:<eot>",
         "A:<boa>", "A:1900", "A:1901", "A:1902", "A:<eoa>",
     ]  # fmt: skip
     labels = render_labels(batch, table)
-    assert labels[14:22] == ["<silence>", "<eot>", "-", "1900", "1901", "1902", "<eoa>", "-"]
-    assert labels[33:48] == ["5", "6", "7", "8", "9", "10", "11", "12", "<eot>", "-",
+    assert labels[12:20] == ["<silence>", "<eot>", "-", "1900", "1901", "1902", "<eoa>", "-"]
+    assert labels[29:44] == ["5", "6", "7", "8", "9", "10", "11", "12", "<eot>", "-",
                              "1900", "1901", "1902", "<eoa>", "-"]  # fmt: skip
     assert batch.embed_sources and [s.count for s in batch.embed_sources] == [5, 5]
     assert batch.embeds == {}  # placeholder counts: the encoder fills them later
     last = b.build(tl)
-    assert render(last, table)[-15:] == [
-        "S:<bos>", "S:<eos>", "A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>",
+    assert render(last, table)[-13:] == [
+        "S:<bos>", "S:<eos>", "A:<boi>", "A:<eoi>",
         "S:<bot>", "S:13", "S:<silence>", "S:<eot>",
         "A:<boa>", "A:1900", "A:1901", "A:1902", "A:<eoa>",
     ]  # fmt: skip
@@ -150,10 +150,10 @@ def test_golden_048s_speech_only():
     tl = EpisodeTimeline.from_parts(2, speech=2, answers=[([5, 6, 7, 8], 0)], text_budget=4)
     batch = b.build(tl)
     assert render(batch, table) == [
-        "S:<bos>", "S:@", "S:@", "S:<eos>", "A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>",
+        "S:<bos>", "S:@", "S:@", "S:<eos>", "A:<boi>", "A:<eoi>",
         "S:<bot>", "S:5", "S:6", "S:7", "S:8", "S:<eot>",
         "A:<boa>", "A:1900", "A:1901", "A:1902", "A:<eoa>",
-        "S:<bos>", "S:@", "S:@", "S:<eos>", "A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>",
+        "S:<bos>", "S:@", "S:@", "S:<eos>", "A:<boi>", "A:<eoi>",
         "S:<bot>", "S:<silence>", "S:<eot>",
         "A:<boa>", "A:1900", "A:1901", "A:1902", "A:<eoa>",
     ]  # fmt: skip
@@ -349,3 +349,27 @@ def test_block_rows_equal_the_full_streams_columns():
         assert torch.equal(whole.labels, full.labels[:, first[0] : stop])
     boa, route, tag = b.forced_start("action_out")
     assert (boa, route, tag) == (table.id("action", "<|action_start|>"), 1, lay.tag("action_out"))
+
+
+def test_speech_only_question_image_stays_in_context():
+    """Context-grounded VQA in speech-only mode: the image of block 0 is never evicted."""
+    lay = layout_1s(mode="speech_only")
+    b, table = builder(lay)
+    tl = EpisodeTimeline.from_parts(
+        6,
+        speech=5,
+        images={"image": [[31, 32, 33]] + [None] * 5},
+        answers=[(list(range(40, 50)), 3)],
+    )
+    batch = b.build(tl)
+    s, e = batch.spans[(0, 0, "image")]
+    assert render(batch, table)[s:e] == ["A:<boi>", "A:31", "A:32", "A:33", "A:<eoi>"]
+    assert {blk for (_, blk, n) in batch.spans if n == "action_out"} == set(range(6))
+    assert (
+        batch.length
+        == SequenceBuilder(lay, table, fill_ids={"action_out": DUMMY}, apply_history=False)
+        .build(tl)
+        .length
+    )
+    with pytest.raises(SequenceBuildError, match="inactive in mode 'speech_only'"):
+        b.build(EpisodeTimeline([BlockEvents(speech=5, action_ids=[1990])]))

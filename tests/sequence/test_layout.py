@@ -59,8 +59,18 @@ def test_preset_048s_budgets():
 def test_modes_activate_segments():
     d, s = layout_1s(), layout_1s(mode="speech_only")
     assert [d.is_active(x) for x in d.segments] == [True] * 5
-    assert [s.is_active(x) for x in s.segments] == [True, False, False, True, False]
-    assert d.with_mode("speech_only") == s
+    # as released: one image slot, dummy actions, no windows (a question image stays visible)
+    assert summary(s) == [
+        ("speech_in", "speech", "input", 5, "embeddings", None, "empty"),
+        ("image", "image", "input", 625, "tokens", None, "empty"),
+        ("text_out", "text", "output", 8, "tokens", None, "silence"),
+        ("action_out", "action", "output", 10, "frames", None, "dummy_action"),
+    ]
+    assert [s.is_active(x) for x in s.segments] == [True, True, True, False]
+    assert s.name == "ellsa_1s_speech_only" and s.experts == ("speech", "action")
+    switched = d.with_mode("speech_only")  # same segments, images and actions inactive
+    assert [switched.is_active(x) for x in switched.segments] == [True, False, False, True, False]
+    assert [x.budget for x in layout_048s(mode="speech_only").segments] == [2, 625, 4, 5]
     with pytest.raises(LayoutError, match="mode must be one of"):
         layout_1s(mode="text_only")
 
@@ -160,8 +170,11 @@ def test_hydra_configs_build_the_presets(name, preset):
     assert TimeBlockLayout.from_config(cfg) == preset()
     assert instantiate(cfg) == preset()
     cfg.variant = "sta"
-    cfg.mode = "speech_only"
-    assert instantiate(cfg) == preset(mode="speech_only", variant="sta")
+    assert instantiate(cfg) == preset(variant="sta")
+    so = OmegaConf.load(CONF / f"{name}_speech_only.yaml")
+    assert instantiate(so) == TimeBlockLayout.from_config(so) == preset(mode="speech_only")
+    so.variant = "dense"
+    assert instantiate(so) == preset(mode="speech_only", variant="dense")
     plain = preset().to_config()
     assert TimeBlockLayout.from_config(plain) == preset()
 

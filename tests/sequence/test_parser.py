@@ -171,7 +171,7 @@ def test_round_trip_builder_to_parser(fast, preset):
     parser = BlockParser(lay, table, action_tokenizer=tok, action_map=amap)
 
     @settings(
-        max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+        max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
     )
     @given(timelines((amap.first_id, amap.last_id), lay.segment("text_out").budget))
     def check(tl):

@@ -7,7 +7,7 @@
 _target_: sa_moe.sequence.layout.TimeBlockLayout.from_config
 name: ellsa_048s
 block_seconds: 0.48
-mode: default          # default | speech_only (images empty, dummy actions)
+mode: default          # the speech-only block differs in segments: layout=<this>_speech_only
 variant: two
 prompt: true           # <|prompt_start|> ids <|prompt_end|>, text role
 segments:
