@@ -13,7 +13,7 @@ same arithmetic as the transformers torch path, so streaming equals the whole-ut
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -56,7 +56,6 @@ class MambaEncoderState:
     conv: list[torch.Tensor]  # per layer [B, d_inner, conv_kernel - 1]
     ssm: list[torch.Tensor]  # per layer [B, d_inner, state_size]
     frames: int = 0  # encoder frames emitted so far
-    extra: dict = field(default_factory=dict)
 
 
 def mamba_mixer_chunk(

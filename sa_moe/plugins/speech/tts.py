@@ -157,14 +157,18 @@ class EspeakLibrary:
         # a fork taken while another thread renders would copy a held lock into the child
         os.register_at_fork(after_in_child=self._after_fork)
         self.native_rate = 0
-        with self.lock:
-            lib = self._load()
-            try:
-                self.version = (lib.espeak_Info(None) or b"").decode()
-                self.native_rate = self._initialize(lib)
-                lib.espeak_Terminate()
-            finally:
-                self._unload(lib)
+        try:
+            with self.lock:
+                lib = self._load()
+                try:
+                    self.version = (lib.espeak_Info(None) or b"").decode()
+                    self.native_rate = self._initialize(lib)
+                    lib.espeak_Terminate()
+                finally:
+                    self._unload(lib)
+        except BaseException:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            raise
 
     def _after_fork(self) -> None:
         self.lock = threading.Lock()

@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sa_moe.plugins.speech.encoder import CausalConvSubsampling
 from sa_moe.plugins.speech.features import LogMelFbank
@@ -152,3 +154,25 @@ def test_batch_mismatch_is_an_error(build):
     assert isinstance(enc, MambaStreamingEncoder | CausalTransformerEncoder)
     with pytest.raises(ValueError, match="state is for batch size 1, features have 2"):
         enc.step(torch.zeros(2, 8, 80), enc.init_state(1))
+
+
+_MAMBA = None
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.integers(min_value=1, max_value=60), min_size=1, max_size=8))
+def test_mamba_streaming_equals_whole_for_any_cuts(cuts):
+    global _MAMBA
+    if _MAMBA is None:
+        torch.manual_seed(1)
+        _MAMBA = build_mamba_encoder("tiny").eval()
+    enc = _MAMBA
+    feats = torch.randn(1, sum(cuts), 80) * 4 + 10
+    with torch.no_grad():
+        whole = enc(feats)
+        state, parts, i = enc.init_state(1), [], 0
+        for n in cuts:
+            out, state = enc.step(feats[:, i : i + n], state)
+            parts.append(out)
+            i += n
+    torch.testing.assert_close(torch.cat(parts, dim=1), whole, atol=ATOL, rtol=0)

@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from transformers.audio_utils import mel_filter_bank, spectrogram, window_function
 
 from sa_moe.plugins.speech.features import FbankConfig, LogMelFbank, StreamingFbank
@@ -77,3 +79,24 @@ def test_stream_frames_per_block_and_reset(fbank, utterance):
     assert torch.equal(stream.push(x[:16000]), fbank(x[:16000]))
     with pytest.raises(ValueError, match="batch size changed from 1 to 2"):
         stream.push(torch.zeros(2, 160))
+
+
+_FBANK = LogMelFbank()
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.integers(min_value=0, max_value=2000), min_size=1, max_size=12))
+def test_streaming_equals_whole_for_any_cuts(cuts):
+    fbank = _FBANK
+    wave = (
+        torch.from_numpy(
+            np.random.default_rng(sum(cuts)).standard_normal(sum(cuts) + 1).astype(np.float32)
+        )
+        * 0.1
+    )
+    stream = StreamingFbank(fbank)
+    parts, i = [], 0
+    for n in [*cuts, 1]:
+        parts.append(stream.push(wave[i : i + n]))
+        i += n
+    assert torch.equal(torch.cat(parts, dim=1), fbank(wave))
