@@ -14,15 +14,3 @@ def sa_moe_register_tokenizers(register) -> None:
         modality="action",
         description="FAST: DCT + BPE action tokenizer (scipy.fft + tokenizers)",
     )
-    register(
-        "fast_vocab_mapping",
-        "sa_moe.plugins.action.vocab:FastVocabMapping.from_config",
-        modality="action",
-        description="FAST ids -> expert ids: last_id_minus | below | last_k",
-    )
-    register(
-        "quantile_normalizer",
-        "sa_moe.plugins.action.normalize:QuantileNormalizer",
-        modality="action",
-        description="q01/q99 normalisation of actions to [-1, 1] and back",
-    )
