@@ -118,6 +118,11 @@ def instantiate_plugin(
             f"{where}: expected a plugin node with '{PLUGIN_KEY}: <registered {kind} name>', got "
             f"{params!r}; `sa-moe plugins` lists the registered {kind}s"
         )
+    for param, value in params.items():  # nested {_target_: ...} values: plain data objects
+        if isinstance(value, dict) and "_target_" in value:
+            from hydra.utils import instantiate
+
+            params[param] = instantiate(value)
     for param, ref in (params.pop(REFS_KEY, None) or {}).items():
         params[param] = _resolve_ref(built, str(ref), f"{where}.{REFS_KEY}.{param}")
     name = params.pop(PLUGIN_KEY)

@@ -63,18 +63,30 @@ def test_every_shipped_experiment_has_expectations() -> None:
     assert sorted(EXPECTED) == experiment_names()
 
 
-def _one_block_forward(system) -> torch.Tensor:
-    layout = system.layout
-    speech_expert = system.experts[layout.segment("speech_in").expert]
+def _two_block_forward(system) -> torch.Tensor:
+    """Audio -> speech modality (fbank, encoder, adapter) -> 2-block sequence -> SA-MoE loss."""
+    layout, speech = system.layout, system.modalities["speech"]
+    samples = speech.block.block_samples
+    t = torch.arange(2 * samples) / 16000.0
+    audio = 0.3 * torch.sin(2 * torch.pi * (200.0 + 300.0 * t) * t) + 0.01 * torch.randn(t.shape)
+    emb = speech.utterance_embeddings(audio)
+    per_block = layout.segment("speech_in").budget
+    assert emb.shape == (
+        2 * per_block,
+        system.experts[layout.segment("speech_in").expert].hidden_size,
+    )
     action_expert = layout.segment("action_out").expert
     start = system.special_token_ids.id(action_expert, "<|action_start|>")
-    block = BlockEvents(
-        speech=torch.randn(layout.segment("speech_in").budget, speech_expert.hidden_size),
-        text_ids=[5, 6, 7],
-        action_ids=[start - 1, start - 2],
-    )
+    blocks = [
+        BlockEvents(
+            speech=emb[b * per_block : (b + 1) * per_block].detach(),
+            text_ids=[5, 6, 7],
+            action_ids=[start - 1, start - 2],
+        )
+        for b in range(2)
+    ]
     batch = SequenceBuilder(layout, system.special_token_ids).build(
-        EpisodeTimeline([block, block], prompt_ids=[1, 2])
+        EpisodeTimeline(blocks, prompt_ids=[1, 2])
     )
     out = system.model(**batch.model_inputs())
     return system.model.loss(out, batch.labels)
@@ -91,6 +103,10 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
     assert " ".join(s.expert for s in system.layout.segments) == segment_experts
     assert system.layout.prompt.expert == prompt_expert
     assert type(system.encoders["speech"]).__name__ == encoder
+    speech = system.modalities["speech"]
+    assert speech.encoder is system.encoders["speech"]
+    assert speech.expert is system.experts[system.layout.segment("speech_in").expert]
+    assert speech.block.block_seconds == seconds
     g = system.model.geometry
     assert (g.num_hidden_layers, g.num_attention_heads, g.num_key_value_heads, g.head_dim) == (
         2,
@@ -99,7 +115,7 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
         16,
     )
     torch.manual_seed(0)
-    loss = _one_block_forward(system)
+    loss = _two_block_forward(system)
     assert torch.isfinite(loss) and 3.0 < loss.item() < 12.0  # about ln(vocab) for random weights
 
 

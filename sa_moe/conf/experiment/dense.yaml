@@ -5,9 +5,14 @@
 defaults:
   - /expert@experts.dense: speech_llm
   - /encoder@encoders.speech: mamba_streaming
+  - /modality@modalities.speech: speech
 
 name: dense
 model:
   experts: [dense]
 layout:
   variant: dense
+modalities:
+  speech:
+    _refs_:
+      expert: experts.dense
