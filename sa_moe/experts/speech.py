@@ -144,13 +144,20 @@ class SpeechExpert(nn.Module):
         self.adapter = FrameConcatAdapter(
             encoder.output_dim, block.segment, adapter_hidden or hidden_size, hidden_size
         )
-        self.expert = expert
+        # referenced, not owned: the LLM's parameters belong to the SAMoE model that joins it, so
+        # SpeechExpert.parameters() (encoder + adapter) never duplicates them
+        self._expert = (expert,)
         self.boundary_ids: dict[str, int] = {}
         if expert is not None:
             self.boundary_ids = expert.add_special_tokens(list(SPEECH_BOUNDARY_TOKENS))
         self._encoder_frozen = False
         self.freeze_encoder(freeze_encoder)
         self._stream: dict[str, Any] | None = None
+
+    @property
+    def expert(self) -> nn.Module | None:
+        """The LLM expert the embeddings feed (not a submodule: SAMoE owns its parameters)."""
+        return self._expert[0]
 
     @property
     def hidden_size(self) -> int:

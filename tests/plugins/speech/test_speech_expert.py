@@ -175,7 +175,9 @@ def test_with_a_core_expert_in_samoe(utterance):
     se = build_speech_expert(build_mamba_encoder("tiny"), expert=expert).eval()
     ids = se.boundary_ids
     assert list(ids) == list(SPEECH_BOUNDARY_TOKENS) and min(ids.values()) >= 64
-    assert expert.vocab_size == 66 and se.hidden_size == 32
+    assert expert.vocab_size == 66 and se.hidden_size == 32 and se.expert is expert
+    llm = {id(p) for p in expert.parameters()}
+    assert not llm & {id(p) for p in se.parameters()}  # the LLM belongs to SAMoE, not to se
     model = SAMoE([expert]).eval()
 
     def run(audio_block: torch.Tensor) -> torch.Tensor:
