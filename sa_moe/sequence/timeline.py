@@ -64,11 +64,6 @@ class BlockEvents:
             )
 
     @property
-    def text_content(self) -> tuple[int, ...]:
-        """The text ids without markers (silence is separate: ``silence``)."""
-        return tuple(self.text_ids)
-
-    @property
     def speech_count(self) -> int:
         """Number of speech embeddings (0 when there is no speech)."""
         if self.speech is None:

@@ -168,6 +168,7 @@ def test_round_trip_builder_to_parser(fast, preset):
     seg = lay.segment("action_out")
     dummy = dummy_action_ids(seg, tok.encode, amap.to_expert)
     builder = SequenceBuilder(lay, table, fill_ids={"action_out": dummy}, apply_history=False)
+    windowed_builder = SequenceBuilder(lay, table, fill_ids={"action_out": dummy})
     parser = BlockParser(lay, table, action_tokenizer=tok, action_map=amap)
 
     @settings(
@@ -198,6 +199,11 @@ def test_round_trip_builder_to_parser(fast, preset):
             lay.tag("action_out"),
         }
         valid = batch.position_ids[0][batch.attention_mask[0].bool()]
-        assert bool((valid[1:] > valid[:-1]).all())
+        assert torch.equal(valid, torch.arange(batch.length))
+        # with history windows: fewer rows, the same positions, still strictly increasing
+        windowed = windowed_builder.build(tl)
+        pos = windowed.position_ids[0]
+        assert bool((pos[1:] > pos[:-1]).all()) and bool(torch.isin(pos, valid).all())
+        assert torch.equal(windowed.input_ids[0], row[pos])
 
     check()
