@@ -83,6 +83,9 @@ class PlayTableEnv:
         self.task = task
         self._client = p.connect(p.DIRECT)
         self.ids = S.build_scene(self._client)
+        # snapshot of the freshly built world, contact caches included: every reset restores it,
+        # so an episode never depends on what the client simulated before (determinism)
+        self._fresh = p.saveState(physicsClientId=self._client)
         self._rng = np.random.default_rng(0)
         self._task_serial = 0
         self._start: Snapshot | None = None
@@ -309,10 +312,12 @@ class PlayTableEnv:
             touch = self.contacts(uid)
             bodies = {t[0] for t in touch}
             links = {t[1] for t in touch if t[0] == ids.table}
+            z = self.block_pose(b)[0][2]
             others = [
                 o
                 for o, u in ids.blocks.items()
-                if u in bodies and self.block_pose(o)[0][2] < self.block_pose(b)[0][2]
+                if u in bodies
+                and z - self.block_pose(o)[0][2] > 0.8 * (S.BLOCK_HALF[o][2] + S.BLOCK_HALF[b][2])
             ]
             if ids.gripper in bodies and len(bodies) == 1:
                 where = "in the gripper"
@@ -336,6 +341,10 @@ class PlayTableEnv:
         return out
 
     # ------------------------------------------------------------------ observation
+    def observe(self) -> dict[str, np.ndarray]:
+        """The current observation (robot_obs [15], scene_obs [24], camera images [H, W, 3])."""
+        return self._obs()
+
     def _obs(self) -> dict[str, np.ndarray]:
         obs = {"robot_obs": self.robot_obs(), "scene_obs": self.scene_obs()}
         for cam in self.cameras:
@@ -392,7 +401,17 @@ class PlayTableEnv:
         p.resetBasePositionAndOrientation(g, pos, orn, physicsClientId=c)
         p.resetBaseVelocity(g, (0, 0, 0), (0, 0, 0), physicsClientId=c)
         for j in (0, 1):
-            p.resetJointState(g, j, S.FINGER_LIMIT if open_ else 0.0, physicsClientId=c)
+            width = S.FINGER_LIMIT if open_ else 0.0
+            p.resetJointState(g, j, width, physicsClientId=c)
+            p.setJointMotorControl2(
+                g,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=width,
+                force=S.FINGER_FORCE,
+                maxVelocity=0.6,
+                physicsClientId=c,
+            )
         p.changeConstraint(
             self.ids.constraint, list(pos), orn, maxForce=S.GRIPPER_FORCE, physicsClientId=c
         )
@@ -405,18 +424,19 @@ class PlayTableEnv:
         )
         p.resetBaseVelocity(uid, (0, 0, 0), (0, 0, 0), physicsClientId=self._client)
 
-    def _table_spot(self, taken: list[np.ndarray], min_dist: float = 0.11) -> np.ndarray:
-        for _ in range(500):
+    def _table_spot(self, taken: list[np.ndarray]) -> np.ndarray:
+        for _ in range(1000):
             xy = np.array([self._rng.uniform(*S.BLOCK_AREA_X), self._rng.uniform(*S.BLOCK_AREA_Y)])
-            if all(np.linalg.norm(xy - t) >= min_dist for t in taken):
+            if all(S.spot_clear(xy, t) for t in taken):
                 return xy
         raise EnvError(
-            f"{ENV}: could not place blocks {min_dist} m apart; this is a bug in the layout"
+            f"{ENV}: could not lay out the blocks on the table; this is a bug in the layout"
         )
 
     def _realise(self, state: SymState) -> None:
         """Put the physical scene into the CALVIN symbolic ``state`` (joints, lights, blocks)."""
         c, t, j, rng = self._client, self.ids.table, self.ids.joints, self._rng
+        p.restoreState(self._fresh, physicsClientId=c)
         drawer = S.DRAWER_OPEN if state["drawer"] == "open" else S.DRAWER_CLOSED
         slider = S.SLIDER_LEFT if state["slider"] == "left" else S.SLIDER_RIGHT
         switch = S.SWITCH_LIMIT - 0.005 if state["lightbulb"] else 0.005
@@ -436,6 +456,13 @@ class PlayTableEnv:
         where = {b: state[f"{b}_block"] for b in S.BLOCKS}
         order = sorted(S.BLOCKS, key=lambda b: where[b] == "stacked_top")  # bottoms before tops
         drawer_slots = list(rng.permutation([-0.14, 0.0, 0.14]))
+        shelf_slots = {
+            k: [0.10, 0.21] if rng.random() < 0.5 else [0.21, 0.10]
+            for k in ("slider_left", "slider_right")
+        }
+        for k in shelf_slots:  # one block on a side: anywhere in the middle of that half
+            if sum(where[b] == k for b in S.BLOCKS) == 1:
+                shelf_slots[k] = [rng.uniform(0.13, 0.19)]
         grasp = None
         for b in order:
             hz = S.BLOCK_HALF[b][2]
@@ -448,10 +475,10 @@ class PlayTableEnv:
                 grasp = b if loc == "grasped" else grasp
             elif loc in ("slider_left", "slider_right"):
                 sign = -1 if loc == "slider_left" else 1
-                x = sign * rng.uniform(0.13, 0.19)
-                self._place_block(
-                    b, (x, rng.uniform(0.28, 0.31), S.PLANK_TOP + hz + 1e-4), rng.uniform(-0.3, 0.3)
-                )
+                slot = shelf_slots[loc].pop()
+                x = sign * (slot + rng.uniform(-0.01, 0.01))
+                y = rng.uniform(0.28, 0.31)
+                self._place_block(b, (x, y, S.PLANK_TOP + hz + 1e-4), rng.uniform(-0.3, 0.3))
             elif loc == "drawer":
                 x = float(drawer_slots.pop())
                 y = S.TABLE_Y[0] - drawer + 0.11 + rng.uniform(-0.015, 0.015)
@@ -547,11 +574,14 @@ class PlayTableEnv:
             info={"final_facts": self.facts()},
         )
 
-    def defective_instructions(self, rng: np.random.Generator) -> list[DefectiveInstruction]:
-        """Infeasible instructions for this scene, one or more of each of the four kinds."""
+    def defective_instructions(
+        self, rng: np.random.Generator, per_kind: int = 2
+    ) -> list[DefectiveInstruction]:
+        """``per_kind`` infeasible instructions of each of the four kinds (visual, semantic,
+        motion, out_of_context) for the current scene, each with a reason."""
         from .defective import defective_instructions
 
-        return defective_instructions(rng, self)
+        return defective_instructions(rng, self, per_kind)
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""

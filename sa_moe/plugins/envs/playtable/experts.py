@@ -136,6 +136,7 @@ class _Planner:
         self.yaw = float(env._target_rpy[2])
         self.grip = env._grip
         self.wps: list[Waypoint] = []
+        self.grasp_dz = 0.0  # TCP height above the block centre at the last planned grasp
 
     def go(
         self,
@@ -170,22 +171,24 @@ class _Planner:
         return pos, S.yaw_of(orn)
 
     def free_table_spot(self, avoid: str | None, near: np.ndarray) -> np.ndarray:
-        others = [self.block(o)[0][:2] for o in S.BLOCKS if o != avoid]
+        """The spot of the table area nearest ``near`` clear of the other table blocks' lanes."""
+        tid = self.env.ids.table
+        others = [
+            self.block(o)[0][:2]
+            for o in S.BLOCKS
+            if o != avoid and (tid, -1) in self.env.contacts(self.env.ids.blocks[o])
+        ]
         xs = np.linspace(S.BLOCK_AREA_X[0], S.BLOCK_AREA_X[1], 9)
         ys = np.linspace(S.BLOCK_AREA_Y[0], S.BLOCK_AREA_Y[1], 5)
-        best, score = None, -1.0
-        for x in xs:
-            for y in ys:
-                xy = np.array([x, y])
-                d = min([np.linalg.norm(xy - o) for o in others] + [1.0])
-                if d < 0.12:
-                    continue
-                s = -np.linalg.norm(xy - near[:2])
-                if best is None or s > score:
-                    best, score = xy, s
-        if best is None:
+        spots = [
+            np.array([x, y])
+            for x in xs
+            for y in ys
+            if all(S.spot_clear(np.array([x, y]), o) for o in others)
+        ]
+        if not spots:
             raise EnvError("playtable expert: no free spot on the table to put a block down")
-        return best
+        return min(spots, key=lambda xy: float(np.linalg.norm(xy - near[:2])))
 
     # --- primitives
     def prelude(self, keep: str | None) -> None:
@@ -223,6 +226,7 @@ class _Planner:
         prefer = math.pi / 2 if where == "drawer" else 0.0
         yaw = grasp_yaw(byaw, prefer)
         grasp_z = pos[2] + max(0.0, hz - 0.02) * 0.5
+        self.grasp_dz = grasp_z - pos[2]
         self.go(
             pos[0],
             pos[1],
@@ -258,20 +262,78 @@ class _Planner:
         self.gripper(OPEN, wait=10)
         self.go(x, y, self.pos[2] + 0.06)
 
-    def push(self, b: str, axis: int, dist: float) -> None:
-        """Push block ``b`` by ``dist`` along world ``axis`` (0: x, 1: y) with closed fingers."""
+    def push(
+        self, b: str, axis: int, dist: float, flick: bool = False, at: np.ndarray | None = None
+    ) -> None:
+        """Push block ``b`` along world ``axis`` (0: x, 1: y) by ``dist`` of contact travel, with
+        the closed fingers' flat side squared to a block face. With ``flick`` the push runs at full
+        speed from a run-up and stops short: the block slides on free of the fingers, so the next
+        subtask starts with the robot not touching it. ``at``: where the block will be by then
+        (planned after an earlier push), else where it is now."""
         pos, byaw = self.block(b)
-        ext = _extent(b, byaw) + 0.024
+        pos = pos if at is None else np.asarray(at, dtype=np.float64)
+        yaw = grasp_yaw(byaw, math.pi / 2 if axis == 0 else 0.0)  # fingers' 4 cm across the push
+        skew = _wrap(yaw - (math.pi / 2 if axis == 0 else 0.0))
+        runup = 0.03
+        reach = (S.BLOCK_HALF[b][0] + 0.01) / math.cos(skew) + runup
         start = pos.copy()
-        start[axis] -= math.copysign(ext, dist)
+        start[axis] -= math.copysign(reach, dist)
         end = start.copy()
-        end[axis] += dist
-        yaw = 0.0 if axis == 0 else math.pi / 2
+        end[axis] += math.copysign(runup + abs(dist), dist)
         self.up()
         self.go(start[0], start[1], SAFE_Z, yaw=yaw, grip=CLOSE)
         self.go(start[0], start[1], PUSH_Z, tol=0.004)
-        self.go(end[0], end[1], PUSH_Z, speed=0.5, tol=0.004)
-        self.go(end[0], end[1], SAFE_Z)
+        self.go(end[0], end[1], PUSH_Z, speed=1.0 if flick else 0.5, tol=0.006)
+        if flick:  # back off before lifting so the fingers do not drag the block
+            back = end.copy()
+            back[axis] -= math.copysign(0.03, dist)
+            self.go(back[0], back[1], PUSH_Z, tol=0.006)
+        self.up()
+
+    def slide_door(self, q: float, q_end: float) -> None:
+        """Push the sliding door's knob from joint value ``q`` to ``q_end`` (closed fingers)."""
+        knob_x = (S.CAB_X[1] - 0.02) / 2 - q
+        left = q_end > q
+        y, z = S.DOOR_Y - 0.027, S.KNOB_Z
+        start = knob_x + (0.035 if left else -0.035)
+        end = start - (q_end - q)
+        self.up(0.3)
+        self.go(start, y, 0.3, yaw=math.pi / 2, grip=CLOSE)
+        self.go(start, y, z, tol=0.004)
+        self.go(end, y, z, speed=0.6, budget=120)
+        self.go(end, y - 0.06, z)
+        self.up()
+
+    def open_slider_side(self, side: int) -> None:
+        """Make sure the cabinet half on ``side`` (-1 left, +1 right) is fully uncovered."""
+        q = self.env.joint("base__slide")
+        if side < 0 and q > S.SLIDER_RIGHT + 0.02:
+            self.slide_door(q, S.SLIDER_RIGHT - 0.03)
+        elif side > 0 and q < S.SLIDER_LEFT - 0.02:
+            self.slide_door(q, S.SLIDER_LEFT + 0.03)
+
+    def pull_drawer(self, q: float, q_end: float) -> None:
+        """Hook the closed fingers behind the handle bar and pull the drawer to ``q_end``."""
+        face = S.TABLE_Y[0] - q
+        z = S.HANDLE_Z + 0.004
+        y0 = face - S.HANDLE_GAP / 2
+        self.up()
+        self.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
+        self.go(0.0, y0, z, tol=0.004, speed=0.6)
+        self.go(0.0, y0 - (q_end - q) - 0.01, z, speed=0.5, budget=120)
+        self.go(*self.pos[:2], SAFE_Z)
+
+    def push_drawer(self, q: float) -> None:
+        """Push the handle bar until the drawer is closed."""
+        face = S.TABLE_Y[0] - q
+        z = S.HANDLE_Z + 0.004
+        y0 = face - S.HANDLE_GAP - 0.012 - 0.025
+        self.up()
+        self.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
+        self.go(0.0, y0, z, tol=0.004, speed=0.6)
+        self.go(0.0, S.TABLE_Y[0] - S.HANDLE_GAP - 0.012 - 0.015, z, speed=0.6, budget=120)
+        self.go(0.0, self.pos[1] - 0.05, z)
+        self.up()
 
 
 def plan(env: PlayTableEnv) -> list[Waypoint]:
@@ -285,56 +347,29 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
     parts = task.split("_")
     if task.startswith("rotate_"):
         b, side = parts[1], parts[3]
-        pos, byaw = pl.block(b)
+        pos, _ = pl.block(b)
         pl.pick(b, 0.02)
-        pl.go(
-            *pl.pos,
-            yaw=_wrap(pl.yaw + (math.pi / 2 if side == "left" else -math.pi / 2)),
-            tol=0.004,
-            budget=80,
-        )
-        pl.go(pos[0], pos[1], pos[2] + 0.002, tol=0.003, speed=0.4)
+        turn = math.pi / 2 if side == "left" else -math.pi / 2
+        pl.go(*pl.pos, yaw=_wrap(pl.yaw + turn), tol=0.004, budget=80)
+        # release 4 mm above the table: the block lands free of the fingers
+        pl.go(pos[0], pos[1], pos[2] + pl.grasp_dz + 0.006, tol=0.003, speed=0.4)
         pl.gripper(OPEN, wait=10)
         pl.up()
     elif task.startswith("push_") and task != "push_into_drawer":
         b, side = parts[1], parts[3]
-        pl.push(b, 0, 0.14 if side == "right" else -0.14)
+        pl.push(b, 0, 0.075 if side == "right" else -0.075, flick=True)
     elif task in ("move_slider_left", "move_slider_right"):
         q = env.joint("base__slide")
-        knob_x = (S.CAB_X[1] - 0.02) / 2 - q
         left = task == "move_slider_left"
-        y, z = S.DOOR_Y - 0.027, S.KNOB_Z
-        start = knob_x + (0.035 if left else -0.035)
-        end = (
-            (knob_x - (S.SLIDER_LIMIT - q) - 0.02 + 0.035) if left else (knob_x + q + 0.02 - 0.035)
-        )
-        pl.up(0.3)
-        pl.go(start, y, 0.3, yaw=math.pi / 2, grip=CLOSE)
-        pl.go(start, y, z, tol=0.004)
-        pl.go(end, y, z, speed=0.6, budget=120)
-        pl.go(end, y - 0.06, z)
-        pl.up()
-    elif task in ("open_drawer", "close_drawer"):
-        q = env.joint("base__drawer")
-        face = S.TABLE_Y[0] - q
-        z = S.HANDLE_Z + 0.004
-        pl.up()
-        if task == "open_drawer":
-            y0 = face - S.HANDLE_GAP / 2
-            pl.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
-            pl.go(0.0, y0, z, tol=0.004, speed=0.6)
-            pl.go(0.0, y0 - (S.DRAWER_OPEN - q) - 0.03, z, speed=0.5, budget=120)
-            pl.go(*pl.pos[:2], SAFE_Z)
-        else:
-            y0 = face - S.HANDLE_GAP - 0.012 - 0.025
-            pl.go(0.0, y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
-            pl.go(0.0, y0, z, tol=0.004, speed=0.6)
-            pl.go(0.0, S.TABLE_Y[0] - S.HANDLE_GAP - 0.012 - 0.015, z, speed=0.6, budget=120)
-            pl.go(0.0, pl.pos[1] - 0.05, z)
-            pl.up()
+        pl.slide_door(q, S.SLIDER_LIMIT + 0.03 if left else -0.03)
+    elif task == "open_drawer":
+        pl.pull_drawer(env.joint("base__drawer"), S.DRAWER_OPEN + 0.02)
+    elif task == "close_drawer":
+        pl.push_drawer(env.joint("base__drawer"))
     elif task.startswith("lift_"):
         b, where = parts[1], parts[3]
         if where == "slider":
+            pl.open_slider_side(-1 if pl.block(b)[0][0] < 0 else 1)
             pl.pick(b, 0.045, "cabinet")
             pl.go(pl.pos[0], 0.10, pl.pos[2])
         else:
@@ -344,10 +379,13 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         b = pl.held()
         if b is None:
             raise EnvError("playtable expert: place_in_slider needs a grasped block")
-        side = -1 if env.joint("base__slide") < S.SLIDER_LIMIT / 2 else 1  # the open side
-        others = [pl.block(o)[0] for o in S.BLOCKS if o != b]
-        xs = [side * x for x in (0.16, 0.22, 0.10)]
-        x = max(xs, key=lambda x: min([abs(x - o[0]) + (0 if o[1] > 0.2 else 1) for o in others]))
+        q = env.joint("base__slide")
+        inner = S.CAB_X[1] - 0.02
+        lo, hi = max((-inner, -q), (inner - q, inner), key=lambda r: r[1] - r[0])  # wider opening
+        lo, hi = lo + 0.065, hi - 0.065
+        xs = np.linspace(lo, hi, 5) if hi > lo else [(lo + hi) / 2]
+        shelf = [pl.block(o)[0][0] for o in S.BLOCKS if o != b and pl.block(o)[0][1] > S.CAB_Y[0]]
+        x = float(max(xs, key=lambda x: min([abs(x - o) for o in shelf] + [1.0])))
         bpos, _ = pl.block(b)
         dz = bpos[2] - env.tcp_pos()[2]
         yaw = grasp_yaw(pl.yaw, math.pi / 2)
@@ -369,7 +407,7 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         x = max((-0.12, 0.0, 0.12), key=lambda x: min([abs(x - o) for o in inside] + [1.0]))
         yaw = grasp_yaw(pl.yaw, math.pi / 2)
         pl.put_down(
-            b, x, S.TABLE_Y[0] - q + 0.11, S.DRAWER_FLOOR_Z + S.BLOCK_HALF[b][2], tcp_yaw=yaw
+            b, x, S.TABLE_Y[0] - q / 2 + 0.006, S.DRAWER_FLOOR_Z + S.BLOCK_HALF[b][2], tcp_yaw=yaw
         )
         pl.up()
     elif task == "stack_block":
@@ -429,23 +467,20 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         pl.go(S.BUTTON_XY[0], S.BUTTON_XY[1], SAFE_Z)
     elif task == "push_into_drawer":
         tid = env.ids.table
-        cands = [b for b in S.BLOCKS if env.contacts(env.ids.blocks[b]) == {(tid, -1)}]
+        cands = [b for b in S.BLOCKS if (tid, -1) in env.contacts(env.ids.blocks[b])]
         if not cands:
             raise EnvError("playtable expert: push_into_drawer needs a block lying on the table")
         b = cands[0]
+        if env.joint("base__drawer") < S.DRAWER_OPEN - 0.03:  # open it fully first
+            pl.pull_drawer(env.joint("base__drawer"), S.DRAWER_OPEN + 0.02)
         pos, byaw = pl.block(b)
         lim = 0.15
         if abs(pos[0]) > lim:
             pl.push(b, 0, math.copysign(abs(pos[0]) - 0.08, -pos[0]))
             pos = pos.copy()
             pos[0] = math.copysign(0.08, pos[0])
-        ext = _extent(b, byaw) + 0.024
-        y0, y1 = pos[1] + ext, S.TABLE_Y[0] - 0.04
-        pl.up()
-        pl.go(pos[0], y0, SAFE_Z, yaw=math.pi / 2, grip=CLOSE)
-        pl.go(pos[0], y0, PUSH_Z, tol=0.004)
-        pl.go(pos[0], y1, PUSH_Z, speed=0.5, tol=0.004)
-        pl.go(pos[0], y1, SAFE_Z)
+        # slide it off the front edge: its centre ends 6 cm past the edge, over the open drawer
+        pl.push(b, 1, -(pos[1] - S.TABLE_Y[0] + 0.06), at=pos)
     else:
         raise EnvError(f"playtable expert: no expert for task {task!r}")
     return pl.wps

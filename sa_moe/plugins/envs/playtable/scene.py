@@ -45,7 +45,7 @@ DRAWER_DEPTH = 0.22
 DRAWER_OPEN, DRAWER_CLOSED = 0.20, 0.0
 DRAWER_LIMIT = 0.22
 HANDLE_Z = -0.09
-HANDLE_GAP = 0.045  # from the drawer front face to the inner face of the handle bar
+HANDLE_GAP = 0.06  # from the drawer front face to the inner face of the handle bar
 CAB_X, CAB_Y = (-0.32, 0.32), (0.20, 0.40)
 PLANK_TOP = 0.05
 CAB_TOP = 0.23  # underside of the cabinet cover
@@ -256,8 +256,8 @@ def gripper_urdf() -> str:
     """URDF text of the floating gripper: a palm (base, frame = TCP) and two prismatic fingers."""
     grey, finger = (0.3, 0.3, 0.32, 1), (0.55, 0.55, 0.58, 1)
     palm = _box((0.015, 0.06, 0.015), (0.0, 0.0, -0.065), grey)
-    fl = _box((0.01, 0.005, 0.0325), (0.0, 0.005, -0.0175), finger)
-    fr = _box((0.01, 0.005, 0.0325), (0.0, -0.005, -0.0175), finger)
+    fl = _box((0.02, 0.005, 0.0325), (0.0, 0.005, -0.0175), finger)
+    fr = _box((0.02, 0.005, 0.0325), (0.0, -0.005, -0.0175), finger)
     return (
         '<?xml version="1.0"?><robot name="gripper">'
         f'<link name="tcp">{_inertial(1.0)}{palm}</link>'
@@ -294,8 +294,8 @@ def build_scene(client: int) -> SceneIds:
         paths = {}
         for name, text in (("table", table_urdf()), ("gripper", gripper_urdf())):
             paths[name] = os.path.join(tmp, f"{name}.urdf")
-            with open(paths[name], "w") as f:
-                f.write(text)
+            with open(paths[name], "w") as f:  # one element per line: PyBullet's XML parser
+                f.write(text.replace("><", ">\n<"))  # chokes on very long lines
         table = p.loadURDF(paths["table"], useFixedBase=True, physicsClientId=client)
         gripper = p.loadURDF(
             paths["gripper"],
@@ -308,6 +308,8 @@ def build_scene(client: int) -> SceneIds:
         info = p.getJointInfo(table, j, physicsClientId=client)
         joints[info[1].decode()] = j
         links[info[12].decode()] = j
+    for link in links.values():  # wood on wood: blocks slide a few cm after a flick
+        p.changeDynamics(table, link, lateralFriction=0.4, physicsClientId=client)
     for j in joints.values():  # joint friction: a zero-velocity motor with a small force
         p.setJointMotorControl2(
             table, j, p.VELOCITY_CONTROL, targetVelocity=0, force=2.0, physicsClientId=client
@@ -351,6 +353,13 @@ def build_scene(client: int) -> SceneIds:
         physicsClientId=client,
     )
     return SceneIds(client, table, gripper, cid, blocks, links, joints)
+
+
+def spot_clear(xy: np.ndarray, other: np.ndarray) -> bool:
+    """Whether a block at ``xy`` keeps out of the push lane (+-0.075 m in y, 0.24 m in x) of a
+    block at ``other``, so pushing either by CALVIN's 0.1 m never hits the other."""
+    d = np.abs(np.asarray(xy)[:2] - np.asarray(other)[:2])
+    return bool(d[1] >= 0.075 or d[0] >= 0.24)
 
 
 def yaw_of(quat: Any) -> float:
