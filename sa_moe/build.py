@@ -348,11 +348,20 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
 
 
 def parameter_counts(system: System) -> Mapping[str, int]:
-    """Parameters per expert (shared tensors counted once) plus the encoders', by name."""
+    """Parameters per expert, then per encoder (``encoder:NAME``) and modality (``modality:NAME``).
+
+    A tensor is counted once, under the first owner: a modality that holds its encoder and
+    expert (the speech modality) counts only its own parameters (the adapter).
+    """
     counts: dict[str, int] = {}
-    for name, expert in system.experts.items():
-        counts[name] = sum(p.numel() for p in {id(p): p for p in expert.parameters()}.values())
-    for name, enc in system.encoders.items():
-        if isinstance(enc, torch.nn.Module):
-            counts[f"encoder:{name}"] = sum(p.numel() for p in enc.parameters())
+    seen: set[int] = set()
+    owners = [(n, e) for n, e in system.experts.items()]
+    owners += [(f"encoder:{n}", e) for n, e in system.encoders.items()]
+    owners += [(f"modality:{n}", m) for n, m in system.modalities.items()]
+    for name, module in owners:
+        if not isinstance(module, torch.nn.Module):
+            continue
+        own = [p for p in module.parameters() if id(p) not in seen]
+        seen.update(id(p) for p in own)
+        counts[name] = sum(p.numel() for p in own)
     return counts

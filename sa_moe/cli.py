@@ -86,7 +86,7 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
     from sa_moe.build import build, parameter_counts
 
     console = console or _console()
-    system = build(cfg, parts=("model", "layout", "encoders"))
+    system = build(cfg, parts=("model", "layout", "encoders", "modalities"))
     counts = parameter_counts(system)
     console.print(
         f"[bold]experiment[/] {cfg.get('name')}   [bold]size[/] {cfg.size.name}   "
@@ -123,18 +123,18 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
         f"[bold]total params[/] {sum(counts[n] for n in system.experts):,}",
         highlight=False,
     )
-    if system.encoders:
-        enc = Table(title="encoders")
-        for col in ("name", "plugin", "class", "params"):
-            enc.add_column(col)
-        for name, obj in system.encoders.items():
-            enc.add_row(
-                name,
-                str(cfg.encoders[name].get("_plugin_")),
-                type(obj).__name__,
-                f"{counts.get(f'encoder:{name}', 0):,}",
+    parts = [("encoder", n, o, cfg.encoders[n]) for n, o in system.encoders.items()]
+    parts += [("modality", n, o, cfg.modalities[n]) for n, o in system.modalities.items()]
+    if parts:
+        table = Table(title="encoders and modalities (params not counted above)")
+        for col in ("kind", "name", "plugin", "class", "params"):
+            table.add_column(col, justify="right" if col == "params" else "left")
+        for kind, name, obj, node in parts:
+            n = counts.get(f"{kind}:{name}")
+            table.add_row(
+                kind, name, str(node.get("_plugin_")), type(obj).__name__, f"{n:,}" if n else "-"
             )
-        console.print(enc)
+        console.print(table)
     layout = system.layout
     if layout is None:
         console.print("no layout in this config (the routing table needs `layout`)")

@@ -82,7 +82,12 @@ def test_describe_prints_experts_geometry_and_routing(capsys) -> None:
         "text_out": ("speech", "0", "8 tokens"),
         "action_out": ("action", "2", "10 frames"),
     }
-    assert "MambaStreamingEncoder" in out
+    parts = {
+        (r[0], r[1]): (r[3], r[4]) for r in rows if len(r) == 5 and r[0] in ("encoder", "modality")
+    }
+    assert parts[("encoder", "speech")][0] == "MambaStreamingEncoder"
+    # the speech adapter: Linear(32 * 5 -> 64) + Linear(64 -> 64), its LLM and encoder not recounted
+    assert parts[("modality", "speech")] == ("SpeechExpert", f"{160 * 64 + 64 + 64 * 64 + 64:,}")
 
 
 def test_describe_multirun_runs_each_experiment(capsys, tmp_path) -> None:

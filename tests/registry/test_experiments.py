@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sa_moe.build import BuildError, build
+from sa_moe.build import BuildError, build, parameter_counts
 from sa_moe.conf import compose, experiment_names
 from sa_moe.sequence.builder import SequenceBuilder
 from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline
@@ -114,6 +114,8 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
         2,
         16,
     )
+    counts = parameter_counts(system)
+    assert sum(counts[n] for n in experts) == sum(p.numel() for p in system.model.parameters())
     torch.manual_seed(0)
     loss = _two_block_forward(system)
     assert torch.isfinite(loss) and 3.0 < loss.item() < 12.0  # about ln(vocab) for random weights
@@ -251,3 +253,8 @@ def test_experiment_env_is_built_from_its_registered_name(experiment, env_class,
         assert (type(env).__name__, type(env).__module__) == (env_class, module)
     finally:
         env.close()
+
+
+def test_unknown_build_part() -> None:
+    with pytest.raises(BuildError, match=r"unknown part\(s\) \['modle'\]"):
+        build(compose(["experiment=ellsa"]), parts=("modle",))

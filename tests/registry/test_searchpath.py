@@ -74,3 +74,31 @@ def test_hydra_plugin_scan_finds_the_namespace_module() -> None:
     finally:
         sys.modules.pop("hydra_plugins.sa_moe_searchpath", None)
     assert SaMoeSearchPathPlugin in found
+
+
+def test_missing_config_dir_is_reported_and_other_dirs_still_added(tmp_path) -> None:
+    from sa_moe.registry import PluginManager, hookimpl
+
+    good = tmp_path / "good"
+    good.mkdir()
+
+    class Bad:
+        @hookimpl
+        def sa_moe_config_searchpath(self):
+            return str(tmp_path / "missing")
+
+    class Good:
+        @hookimpl
+        def sa_moe_config_searchpath(self):
+            return [good, "pkg://somewhere.conf"]
+
+    pm = PluginManager(builtins=(), autoload_entry_points=False)
+    pm.register_plugin(Bad(), "bad")
+    pm.register_plugin(Good(), "good")
+    assert [(e.provider, e.path) for e in pm.config_searchpath()] == [
+        ("good", f"file://{good}"),
+        ("good", "pkg://somewhere.conf"),
+    ]
+    (problem,) = pm.problems
+    assert (problem.plugin, problem.stage) == ("bad", "sa_moe_config_searchpath")
+    assert "is not a directory" in problem.error and "missing" in problem.error
