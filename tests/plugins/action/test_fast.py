@@ -5,6 +5,7 @@ import pytest
 import scipy.fft
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from sa_moe.plugins.action import (
     FastActionTokenizer,
@@ -176,3 +177,17 @@ def test_random_ids_always_decode_finite_and_in_range(tok, ids, strict):
     assert res.actions.shape == (T, D)
     assert np.all(np.isfinite(res.actions))
     assert res.actions.min() >= -1.0 and res.actions.max() <= 1.0
+
+
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(x=arrays(np.float64, (T, D), elements=st.floats(-1.0, 1.0)))
+def test_any_chunk_in_range_encodes_to_strictly_valid_ids(tok, x):
+    ids = tok.encode(x)
+    assert all(0 <= i < tok.vocab_size for i in ids)
+    res = tok.try_decode(ids, T, D, strict=True)
+    assert res.ok
+    c = tok.coefficients(x)
+    if tok.min_token <= c.min() and c.max() <= tok.max_token:
+        assert np.linalg.norm(res.actions - x, axis=0).max() <= 0.5 * np.sqrt(T) / SCALE + 1e-9
