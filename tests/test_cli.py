@@ -57,13 +57,14 @@ def test_describe_prints_experts_geometry_and_routing(capsys) -> None:
     assert main(["describe", "experiment=ellsa_sva", "size=tiny"]) == 0
     out = capsys.readouterr().out
     rows = _rows(out)
-    experts = [r for r in rows if len(r) == 9 and r[3] == "llama"]
+    experts = [r for r in rows if len(r) == 9 and r[3] in ("llama", "emu3_text_model")]
     assert [(r[0], r[1], r[2], r[4]) for r in experts] == [
         ("0", "speech", "speech_llm", "64"),
         ("1", "vision", "univla_libero", "96"),
         ("2", "action", "univla_libero", "96"),
     ]
     assert experts[0][7] == "llama3 theta=500000" and experts[2][7] == "default theta=1e+06"
+    assert [r[3] for r in experts] == ["llama", "emu3_text_model", "emu3_text_model"]
     assert "shared geometry layers=2 heads=4 kv_heads=2 head_dim=16" in out
     params = [int(r[8].replace(",", "")) for r in experts]
     assert params[1] == params[2] and params[0] < params[1]

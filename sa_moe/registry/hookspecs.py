@@ -65,7 +65,10 @@ def sa_moe_register_encoders(register: Register) -> None:
 
 @hookspec
 def sa_moe_register_experts(register: Register) -> None:
-    """Register expert builders (callables returning a ``sa_moe.model.Expert``)."""
+    """Register expert builders: ``builder(name, context, **params) -> sa_moe.model.Expert``.
+
+    ``context`` is a ``sa_moe.build.ExpertContext`` (size, dtype, paths, experts built so far).
+    """
 
 
 @hookspec

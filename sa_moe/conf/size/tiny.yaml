@@ -26,11 +26,15 @@ models:
       original_max_position_embeddings: 8192
     rms_norm_eps: 1.0e-5
     tie_word_embeddings: false
-  # UniVLA (Emu3-Base text model), shrunk: Llama architecture, rope_theta 1e6, a wider hidden size.
+  # UniVLA (Emu3-Base's text model, transformers' Emu3ForCausalLM), shrunk: rope_theta 1e6, a wider
+  # hidden size than the speech expert (SA-MoE joins attention geometry only).
   univla_libero:
-    model_type: llama
+    model_type: emu3_text_model
     seed: 2
     vocab_size: 4096
+    pad_token_id: 4095   # Emu3 keeps the pad id last; FAST ids fill the ids just below it
+    bos_token_id: 1
+    eos_token_id: 2
     hidden_size: 96
     intermediate_size: 256
     num_hidden_layers: 2
@@ -45,9 +49,12 @@ models:
     tie_word_embeddings: false
   # The CALVIN-specific UniVLA: same architecture as univla_libero, other weights.
   univla_calvin:
-    model_type: llama
+    model_type: emu3_text_model
     seed: 3
     vocab_size: 4096
+    pad_token_id: 4095
+    bos_token_id: 1
+    eos_token_id: 2
     hidden_size: 96
     intermediate_size: 256
     num_hidden_layers: 2
