@@ -6,6 +6,7 @@ import scipy.fft
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from tokenizers import Tokenizer, models
 
 from sa_moe.plugins.action import (
     FastActionTokenizer,
@@ -114,17 +115,22 @@ def test_strict_rejects_and_relaxed_repairs(tok):
 
 def test_out_of_range_code_points_are_guarded(tok):
     """A vocabulary entry holding U+FFFD (what a byte-level decode produces) never explodes."""
-    bad_id = 0
-    tok_codes = tok._codes[bad_id]
-    tok._codes[bad_id] = np.array([0xFFFD], dtype=np.int64)
-    try:
-        ids = [bad_id] * (T * D)
-        res = tok.try_decode(ids, T, D, strict=True)
-        assert not res.ok and "65533" in res.reason
-        out = tok.decode(ids, T, D)
-        assert np.all(np.isfinite(out)) and np.abs(out).max() <= 1.0
-    finally:
-        tok._codes[bad_id] = tok_codes
+    vocab = dict(tok.bpe.get_vocab())
+    fffd = vocab["\ufffd"] = len(vocab)
+    bad = FastActionTokenizer(
+        Tokenizer(models.BPE(vocab=vocab, merges=[])),
+        scale=tok.scale,
+        min_token=tok.min_token,
+        max_token=tok.max_token,
+        time_horizon=T,
+        action_dim=D,
+    )
+    ids = [fffd] * (T * D)
+    res = bad.try_decode(ids, strict=True)
+    assert not res.ok and "65533" in res.reason
+    relaxed = bad.try_decode(ids, strict=False)
+    assert "clipped" in relaxed.reason
+    assert np.all(np.isfinite(relaxed.actions)) and np.abs(relaxed.actions).max() <= 1.0
 
 
 def test_encode_clips_or_raises_outside_fitted_range(tok):
