@@ -258,3 +258,13 @@ def test_experiment_env_is_built_from_its_registered_name(experiment, env_class,
 def test_unknown_build_part() -> None:
     with pytest.raises(BuildError, match=r"unknown part\(s\) \['modle'\]"):
         build(compose(["experiment=ellsa"]), parts=("modle",))
+
+
+def test_refs_name_what_was_built() -> None:
+    cfg = compose(["experiment=ellsa", "modalities.speech._refs_.encoder=encoders.speach"])
+    with pytest.raises(BuildError) as info:
+        build(cfg, parts=("model", "encoders", "modalities"))
+    assert str(info.value).startswith(
+        "modalities.speech._refs_.encoder: 'encoders.speach' is not built (yet); refs name an "
+        "object built earlier: experts.speech, experts.action, encoders.speech"
+    )
