@@ -8,7 +8,8 @@ from sa_moe.registry import hookimpl
 
 @hookimpl
 def sa_moe_register_envs(register) -> None:
-    """``tabletop`` (LIBERO-like, MuJoCo) and ``playtable`` (CALVIN-like, PyBullet)."""
+    """``tabletop`` (LIBERO-like, MuJoCo), ``playtable`` (CALVIN-like, PyBullet) and the optional
+    ``libero`` adapter (the real benchmark, when installed)."""
     register(
         "tabletop",
         "sa_moe.plugins.envs.tabletop:TabletopEnv",
@@ -18,4 +19,9 @@ def sa_moe_register_envs(register) -> None:
         "playtable",
         "sa_moe.plugins.envs.playtable:PlayTableEnv",
         description="CALVIN-like PyBullet play table: 34-task oracle, 5-instruction chains at 30 Hz",
+    )
+    register(
+        "libero",
+        "sa_moe.plugins.envs.libero_adapter:LiberoEnv",
+        description="the real LIBERO (optional extra, OpenVLA evaluation protocol)",
     )

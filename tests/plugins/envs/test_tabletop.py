@@ -110,7 +110,7 @@ def test_action_convention_libero_delta_scaling():
     assert math.isclose(obs["robot0_eef_pos"][2], 0.021)
     # gripper: -1 open (fingers at 0.06 m), +1 closed (near 0), LIBERO-style (left, -right)
     np.testing.assert_allclose(obs["robot0_gripper_qpos"], [0.06, -0.06], atol=2e-3)
-    for _ in range(4):
+    for _ in range(5):  # the fingers close in about 0.2 s
         obs, *_ = env.step([0, 0, 1, 0, 0, 0, 1])
     assert np.all(np.abs(obs["robot0_gripper_qpos"]) < 5e-3)
     assert set(obs) == {

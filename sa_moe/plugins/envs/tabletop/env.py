@@ -9,12 +9,15 @@ Observation (dict, LIBERO's keys): ``agentview_image`` and ``robot0_eye_in_hand_
 ``robot0_eef_pos`` (3,), ``robot0_eef_quat`` (4,, x y z w as robosuite), ``robot0_gripper_qpos``
 (2,: left finger, minus right finger, as robosuite's Panda gripper) and ``robot0_gripper_qvel``.
 
-Grasping: the gripper is a mocap body with two position-controlled slide fingers. A grasp forms
-when the gripper is commanded closed (``a[6] > 0``) and both finger pads touch the same graspable
-body (an object, the drawer's handle or the stove knob): a weld constraint then holds that body to
-the gripper until the gripper is commanded open (``a[6] < 0``). This weld-on-grasp keeps grasps of
-bowls, bottles and handles reliable at a 5 ms physics step (frictional grasps of thin-walled
-primitives at this step slip); everything else (placing, stacking, drawers, knob) is physical.
+Grasping: the gripper is a mocap body (moved kinematically, its path interpolated over the
+physics substeps) with two position-controlled slide fingers. A grasp forms when the gripper is
+commanded closed (``a[6] > 0``) and both finger pads touch the same graspable body. A free object
+is then carried rigidly with the gripper (a kinematic attachment); the drawer (by its handle) and
+the stove knob are held by a weld constraint, so their joints still govern how they move. The
+grasp ends when the gripper is commanded open (``a[6] < 0``) and the object falls from there.
+This is the documented stand-in for frictional grasping, which slips at the 10 ms physics step we
+use for speed (and bites into thin primitives); placing, stacking, pushing, the drawer and the
+knob are physical. Physics: 10 ms steps, 5 per 20 Hz control step.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ POS_SCALE = 0.05  # metres per unit action per step
 ROT_SCALE = 0.5  # radians per unit action per step
 WORKSPACE = ((-0.42, 0.42), (-0.36, 0.36), (0.021, 0.5))  # TCP limits [m]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
-SETTLE_STEPS = 40  # physics steps after a reset (0.2 s) so objects come to rest
+SETTLE_STEPS = 20  # physics steps after a reset (0.2 s) so objects come to rest
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
@@ -320,12 +323,16 @@ class TabletopEnv:
         # neither crush into the welded body nor let go before the gripper is commanded open.
         d.ctrl[:] = self._held_ctrl if self.held is not None else FINGER_OPEN * (1.0 - a[6]) / 2.0
         carried = self.held if self.held in self._qadr else None
+        rotating = bool(np.any(rot))
         for k in range(1, SUBSTEPS + 1):
             f = k / SUBSTEPS
             d.mocap_pos[self._mocap] = p0 + f * (p1 - p0)
-            q = quat_mul(quat_from_rotvec(f * rot), q0)
-            q = q / np.linalg.norm(q)
-            d.mocap_quat[self._mocap] = q
+            if rotating:
+                q = quat_mul(quat_from_rotvec(f * rot), q0)
+                q = q / np.linalg.norm(q)
+                d.mocap_quat[self._mocap] = q
+            else:
+                q = q0
             if carried is not None:
                 self._carry(carried, d.mocap_pos[self._mocap], q)
             mujoco.mj_step(m, d)

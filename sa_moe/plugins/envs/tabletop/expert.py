@@ -228,7 +228,7 @@ class ScriptedExpert:
             if op == "On":
                 bottom = top + 0.008
             elif dest == "basket":
-                bottom = O.BASKET_RIM + 0.012
+                bottom = O.BASKET_RIM + 0.006
             elif dest == "cabinet_drawer":
                 bottom = O.DRAWER_WALL_TOP + 0.008
             else:  # a bowl

@@ -15,7 +15,10 @@ from sa_moe.plugins.envs.tabletop.objects import (
 )
 from sa_moe.plugins.envs.tabletop.suites import TaskSpec
 
-TIMESTEP = 0.005  # physics step [s]
+# Coarse tessellation (MuJoCo's defaults are 28 / 16 / 4): a software rasteriser spends most of a
+# 128 px frame on vertices, and 16 slices still draw round bowls and plates; 4x faster per frame.
+NUMSLICES, NUMSTACKS, NUMQUADS = 16, 2, 1
+TIMESTEP = 0.01  # physics step [s]: 5 substeps per 20 Hz control step
 CONTROL_HZ = 20.0  # LIBERO's control rate
 SUBSTEPS = int(round(1.0 / (CONTROL_HZ * TIMESTEP)))
 FINGER_OPEN = 0.06  # opening of each finger from the centre line [m]
@@ -48,7 +51,7 @@ def gripper_xml() -> str:
         fingers.append(
             f'<body name="finger_{side}" pos="0 0 0">'
             f'<joint name="finger_{side}_slide" type="slide" axis="{sign} 0 0" range="0 {FINGER_OPEN}" '
-            f'damping="2" armature="0.01"/>'
+            f'damping="40" armature="0.01"/>'
             f'<geom name="pad_{side}" type="box" size="{px} {py} {pz}" pos="{sign * px} 0 0" '
             f'rgba="0.25 0.25 0.28 1" friction="1.5 0.01 0.001" mass="0.03"/>'
             f'<geom type="box" size="{px} 0.008 0.006" pos="{sign * px} 0 {pz + 0.006}" '
@@ -107,7 +110,7 @@ def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
 <compiler angle="radian" autolimits="true"/>
 <option timestep="{TIMESTEP}" integrator="implicitfast" cone="pyramidal" iterations="30" ls_iterations="10"/>
 <visual>
-  <quality shadowsize="0" offsamples="0"/>
+  <quality shadowsize="0" offsamples="0" numslices="{NUMSLICES}" numstacks="{NUMSTACKS}" numquads="{NUMQUADS}"/>
   <global offwidth="{offscreen}" offheight="{offscreen}"/>
   <headlight ambient="0.45 0.45 0.45" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
   <map znear="0.01"/>
@@ -115,7 +118,7 @@ def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
 <default><geom friction="1.0 0.005 0.0001" solref="0.008 1" condim="3"/></default>
 <worldbody>
   <light directional="true" pos="0 -0.5 2" dir="0 0.3 -1" castshadow="false" diffuse="0.4 0.4 0.4"/>
-  <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.81" rgba="0.32 0.33 0.36 1"/>
+  <geom name="floor" type="box" size="3 3 0.01" pos="0 0 -0.82" rgba="0.32 0.33 0.36 1"/>
   <geom name="table" type="box" size="0.45 0.35 0.025" pos="0 0 -0.025" rgba="0.72 0.56 0.38 1"/>
   {legs}
   <camera name="agentview" pos="{AGENTVIEW_POS[0]} {AGENTVIEW_POS[1]} {AGENTVIEW_POS[2]}" xyaxes="{av}" fovy="45"/>
@@ -125,7 +128,7 @@ def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
 <contact>{"".join(excludes)}</contact>
 <equality>{welds}</equality>
 <actuator>
-  <position name="finger_left" joint="finger_left_slide" kp="400" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
-  <position name="finger_right" joint="finger_right_slide" kp="400" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
+  <position name="finger_left" joint="finger_left_slide" kp="1000" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
+  <position name="finger_right" joint="finger_right_slide" kp="1000" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
 </actuator>
 </mujoco>"""

@@ -1,0 +1,188 @@
+"""``libero``: the real LIBERO benchmark behind the tabletop's interface (an optional extra).
+
+Needs the ``libero.libero`` package (LIBERO's ``benchmark``, ``get_libero_path`` and
+``envs.OffScreenRenderEnv``) with its assets, robosuite and a mujoco that robosuite supports (not
+mujoco 4; keep it in its own virtual environment). Install, e.g.::
+
+    python -m venv .venv-libero && . .venv-libero/bin/activate
+    pip install -e .  # sa-moe
+    git clone <LIBERO repository> && pip install -e LIBERO  # or a packaged LIBERO wheel
+    python -c "from libero.libero import benchmark"  # first run asks where the assets live
+
+Evaluation follows OpenVLA's protocol: 50 episodes per task from the suite's fixed initial
+states, 10 no-op steps (``[0, 0, 0, 0, 0, 0, -1]``) before the policy acts, step limits
+220/280/300/520 (libero_90: 400), and images flipped by 180 degrees (LIBERO renders upside down),
+so observations look like the tabletop's. Real LIBERO runs at about 4-9 steps/s on two CPU
+cores: a full evaluation takes days here. Tests of this adapter skip when LIBERO is missing.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sa_moe.plugins.envs.base import EnvError, Episode, ensure_headless_gl, validate_action
+
+SUITE_NAMES = {
+    "spatial": "libero_spatial",
+    "object": "libero_object",
+    "goal": "libero_goal",
+    "long": "libero_10",
+    "libero_90": "libero_90",
+}
+MAX_STEPS = {"spatial": 220, "object": 280, "goal": 300, "long": 520, "libero_90": 400}
+NOOP = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+NOOP_STEPS = 10
+INSTALL_HINT = (
+    "the real LIBERO is not installed (import libero.libero failed: {err}). It is an optional "
+    "extra: install LIBERO with its assets and robosuite in a separate virtual environment (see "
+    "sa_moe/plugins/envs/libero_adapter.py), or use make('tabletop', ...) for the built-in "
+    "LIBERO-like simulator"
+)
+
+
+def libero_available() -> bool:
+    """True when ``libero.libero`` imports."""
+    try:
+        import libero.libero  # noqa: F401
+    except Exception:  # noqa: BLE001 - any import failure means "not usable"
+        return False
+    return True
+
+
+class LiberoEnv:
+    """One LIBERO task with the tabletop's API (``reset``/``step``/``record``/``close``).
+
+    ``LiberoEnv(suite="spatial", task=0, image_size=128)``. ``reset(seed=i)`` loads the suite's
+    fixed initial state ``i % 50`` and runs the 10 no-op steps; observations keep LIBERO's keys
+    with both images flipped upright.
+    """
+
+    def __init__(
+        self,
+        suite: str = "spatial",
+        task: int = 0,
+        image_size: int = 128,
+        noop_steps: int = NOOP_STEPS,
+        flip_images: bool = True,
+    ) -> None:
+        if suite not in SUITE_NAMES:
+            raise EnvError(f"libero: unknown suite {suite!r}; available: {', '.join(SUITE_NAMES)}")
+        ensure_headless_gl()
+        try:
+            from libero.libero import benchmark, get_libero_path
+            from libero.libero.envs import OffScreenRenderEnv
+        except Exception as err:  # noqa: BLE001
+            raise EnvError("libero: " + INSTALL_HINT.format(err=err)) from err
+        self.suite = suite
+        bench = benchmark.get_benchmark_dict()[SUITE_NAMES[suite]]()
+        if not 0 <= int(task) < bench.n_tasks:
+            raise EnvError(f"libero: task {task} out of range for {suite} (0..{bench.n_tasks - 1})")
+        self.task_index = int(task)
+        self._task = bench.get_task(self.task_index)
+        self.init_states = bench.get_task_init_states(self.task_index)
+        bddl = os.path.join(
+            get_libero_path("bddl_files"), self._task.problem_folder, self._task.bddl_file
+        )
+        self._env = OffScreenRenderEnv(
+            bddl_file_name=bddl, camera_heights=image_size, camera_widths=image_size
+        )
+        self._env.seed(0)
+        self.image_size = image_size
+        self.noop_steps = int(noop_steps)
+        self.flip = bool(flip_images)
+        self.max_steps = MAX_STEPS[suite]
+        self.steps = 0
+        self.seed: int | None = None
+
+    @property
+    def instruction(self) -> str:
+        """The task's language instruction, as LIBERO gives it."""
+        return str(self._task.language)
+
+    @property
+    def instructions(self) -> tuple[str, ...]:
+        """LIBERO has one instruction per task."""
+        return (self.instruction,)
+
+    def _obs(self, raw: dict[str, Any]) -> dict[str, np.ndarray]:
+        obs = dict(raw)
+        if self.flip:
+            for k in ("agentview_image", "robot0_eye_in_hand_image"):
+                if k in obs:
+                    obs[k] = np.ascontiguousarray(obs[k][::-1, ::-1])
+        return obs
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Load fixed initial state ``seed % 50`` and run the no-op steps; returns (obs, info)."""
+        self.seed = 0 if seed is None else int(seed)
+        self._env.reset()
+        raw = self._env.set_init_state(self.init_states[self.seed % len(self.init_states)])
+        for _ in range(self.noop_steps):
+            raw, _, _, _ = self._env.step(NOOP.tolist())
+        self.steps = 0
+        return self._obs(raw), {"success": False, "steps": 0}
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """One LIBERO step (7-D delta action); success is LIBERO's ``done``."""
+        if self.seed is None:
+            raise EnvError("libero: call reset(seed=...) before step()")
+        a = validate_action(action, 7, env="libero")
+        raw, reward, done, info = self._env.step(a.tolist())
+        self.steps += 1
+        success = bool(done)
+        truncated = self.steps >= self.max_steps and not success
+        return (
+            self._obs(raw),
+            float(reward),
+            success,
+            truncated,
+            {**info, "success": success, "steps": self.steps},
+        )
+
+    def scripted_expert(self) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+        """Real LIBERO ships demonstrations, not a scripted expert."""
+        raise EnvError(
+            "libero: the real benchmark has no scripted expert; use LIBERO's demonstration "
+            "datasets, or make('tabletop', ...).scripted_expert()"
+        )
+
+    def record(self, policy: Callable[[dict[str, np.ndarray]], Any], seed: int = 0) -> Episode:
+        """Roll ``policy`` out from initial state ``seed`` under the evaluation protocol."""
+        obs, _ = self.reset(seed=seed)
+        frames: dict[str, list[np.ndarray]] = {"agentview": [], "robot0_eye_in_hand": []}
+        actions, success = [], False
+        while self.steps < self.max_steps and not success:
+            frames["agentview"].append(obs["agentview_image"])
+            frames["robot0_eye_in_hand"].append(obs["robot0_eye_in_hand_image"])
+            a = np.asarray(policy(obs), dtype=np.float64)
+            actions.append(a)
+            obs, _, success, _, _ = self.step(a)
+        return Episode(
+            env="libero",
+            task=f"{self.suite}/{self.task_index}",
+            instruction=self.instruction,
+            seed=int(seed),
+            frames={k: np.stack(v) for k, v in frames.items() if v},
+            actions=np.stack(actions) if actions else np.zeros((0, 7)),
+            states=[],
+            facts=[],
+            success=success,
+            steps=len(actions),
+            control_hz=20.0,
+        )
+
+    def evaluate(self, policy: Callable[[dict[str, np.ndarray]], Any], episodes: int = 50) -> float:
+        """OpenVLA's protocol for this task: success rate over ``episodes`` initial states."""
+        return float(np.mean([self.record(policy, seed=i).success for i in range(episodes)]))
+
+    def close(self) -> None:
+        """Close LIBERO's env (and its renderer)."""
+        env, self._env = getattr(self, "_env", None), None
+        if env is not None:
+            env.close()
