@@ -308,3 +308,15 @@ def test_scripted_expert_full_sweep(suite, task):
     wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
     env.close()
     assert wins >= 45, f"{suite}/{task}: {wins}/50"
+
+
+def test_rendering_does_not_change_the_simulation():
+    """The state-only sweep stands for the rendered one: identical actions and states."""
+    a = TabletopEnv(suite="long", task=1, image_size=None)
+    b = TabletopEnv(suite="long", task=1, image_size=32)
+    ea, eb = a.record(seed=4), b.record(seed=4)
+    np.testing.assert_array_equal(ea.actions, eb.actions)
+    np.testing.assert_array_equal(ea.states[-1]["eef_pos"], eb.states[-1]["eef_pos"])
+    assert ea.facts == eb.facts and ea.success and eb.success
+    a.close()
+    b.close()

@@ -76,7 +76,7 @@ def _movable_nouns(spec: TaskSpec) -> list[str]:
 
 def _visual(spec: TaskSpec, rng: np.random.Generator, dest: str) -> DefectiveInstruction:
     vocab = scene_vocabulary(spec)
-    movable = [n for n in _movable_nouns(spec)]
+    movable = _movable_nouns(spec)
     noun = movable[int(rng.integers(len(movable)))]
     _, base = _base(noun)
     present = sorted({c for c, _ in vocab[base]})
@@ -100,7 +100,7 @@ def _visual(spec: TaskSpec, rng: np.random.Generator, dest: str) -> DefectiveIns
 
 def _semantic(spec: TaskSpec, rng: np.random.Generator, dest: str) -> DefectiveInstruction:
     scene_words = set(scene_vocabulary(spec)) | set(_movable_nouns(spec))
-    pool = [a for a in ABSENT] + [
+    pool = list(ABSENT) + [
         k.noun for k in CATALOGUE.values() if k.movable and k.noun not in scene_words
     ]
     pool = [p for p in pool if not any(p in w or w in p for w in scene_words)]

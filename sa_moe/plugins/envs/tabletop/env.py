@@ -151,6 +151,14 @@ class TabletopEnv:
     ``cameras=()`` gives a state-only env with no renderer. ``reset(seed=i)`` loads initial state
     ``i`` (0..49 are the benchmark's fixed states); ``step(a)`` returns LIBERO-style obs, reward
     (1.0 on success), terminated (success), truncated (step limit) and info with ``"success"``.
+
+    Args:
+        suite: "spatial" | "object" | "goal" | "long".
+        task: index 0..9 in the suite, or the task's name (``TASKS[suite][i].name``).
+        image_size: side of both square camera images [px]; None = state only.
+        cameras: which of ``CAMERAS`` to render (``()`` = state only).
+        max_steps: step limit for ``truncated``/``record`` (default: LIBERO's for the suite).
+        instruction_index: which paraphrase ``instruction`` returns (0 = canonical).
     """
 
     metadata = {"render_fps": CONTROL_HZ}

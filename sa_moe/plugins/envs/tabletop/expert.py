@@ -18,6 +18,7 @@ import numpy as np
 
 from sa_moe.plugins.envs.tabletop import objects as O
 from sa_moe.plugins.envs.tabletop.env import (
+    FINGER_OPEN,
     POS_SCALE,
     ROT_SCALE,
     TabletopEnv,
@@ -186,11 +187,44 @@ class ScriptedExpert:
         return max(O.CATALOGUE[self.env.spec.objects[name]].height - 0.025, 0.021)
 
     def _grasp_yaw(self, name: str) -> float:
-        kind = O.CATALOGUE[self.env.spec.objects[name]]
-        if kind.shape != "box" or abs(kind.half[0] - kind.half[1]) < 1e-6:
-            return 0.0
-        yaw = self.env.object_yaw(name) + (math.pi / 2 if kind.half[0] > kind.half[1] else 0.0)
-        return (yaw + math.pi / 2) % math.pi - math.pi / 2
+        """Gripper yaw for grasping ``name``: across a box's narrow side (or its wide side if
+        that fits), turned so the opened pads keep clear of neighbouring objects."""
+        env = self.env
+        kind = O.CATALOGUE[env.spec.objects[name]]
+        if kind.shape == "box":
+            narrow = env.object_yaw(name) + (math.pi / 2 if kind.half[0] > kind.half[1] else 0.0)
+            cands = [narrow]
+            if 2 * max(kind.half[0], kind.half[1]) < 2 * (FINGER_OPEN - 0.008):
+                cands.append(narrow + math.pi / 2)
+        else:
+            cands = [0.0, math.pi / 2, math.pi / 4, -math.pi / 4]
+        p = env.body_pos(name)[:2]
+        others = [
+            (env.body_pos(n)[:2], O.CATALOGUE[env.spec.objects[n]].footprint)
+            for n in env._movables
+            if n != name and float(np.linalg.norm(env.body_pos(n)[:2] - p)) < 0.2
+        ]
+
+        boxes = []
+        for f in env.spec.fixtures:
+            c, (hx, hy, _) = env.body_pos(f)[:2], O.FIXTURES[f].half
+            boxes.append((c, hx, hy))
+
+        def clearance(yaw: float) -> float:
+            axis = np.array([math.cos(yaw), math.sin(yaw)])
+            pads = (p + (FINGER_OPEN + 0.006) * axis, p - (FINGER_OPEN + 0.006) * axis)
+            d = [float(np.linalg.norm(q - c)) - r for q in pads for c, r in others]
+            d += [
+                math.hypot(max(abs(q[0] - c[0]) - hx, 0.0), max(abs(q[1] - c[1]) - hy, 0.0))
+                for q in pads
+                for c, hx, hy in boxes
+            ]
+            return min(d, default=1.0)
+
+        best = cands[0]
+        if clearance(best) < 0.015:
+            best = max(cands, key=clearance)
+        return (best + math.pi / 2) % math.pi - math.pi / 2
 
     def _move_up(self, z: float, grip: float) -> _Move:
         env = self.env

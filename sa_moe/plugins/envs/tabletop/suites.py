@@ -27,6 +27,7 @@ NUM_INIT_STATES = 50
 TABLE_X = (-0.36, 0.36)
 TABLE_Y = (-0.28, 0.3)
 FREE_Y = (-0.26, 0.06)  # the front band, where loose objects are laid out
+FIXTURE_GAP = 0.04  # clearance between a loose object and a fixture [m]
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ class _Sampler:
         for x0, y0, x1, y1 in self.boxes:
             dx = max(x0 - x, 0.0, x - x1)
             dy = max(y0 - y, 0.0, y - y1)
-            if math.hypot(dx, dy) < r + gap:
+            if math.hypot(dx, dy) < r + FIXTURE_GAP:  # room for the opened fingers
                 return False
         return True
 
