@@ -320,3 +320,27 @@ def test_rendering_does_not_change_the_simulation():
     assert ea.facts == eb.facts and ea.success and eb.success
     a.close()
     b.close()
+
+
+def test_context_grounded_questions_follow_the_episode():
+    env = TabletopEnv(suite="goal", task=9, image_size=None)  # open the drawer, bowl inside
+    ep = env.record(seed=2)
+    assert ep.success
+    first = dict(env.questions(ep.facts[0]))
+    assert first["where is the black bowl now?"] == "on the table"
+    assert first["what are you holding?"] == "nothing"
+    assert first["is the drawer open?"] == "no" and first["is the stove on?"] == "no"
+    held = [dict(env.questions(f))["what are you holding?"] for f in ep.facts]
+    assert "the drawer" in held and "the black bowl" in held
+    assert held.index("the drawer") < held.index("the black bowl")
+    last = dict(env.questions())
+    assert last["where is the black bowl now?"] == "in the drawer"
+    assert last["is the drawer open?"] == "yes"
+    # two black bowls in the spatial scene: no ambiguous "where is the black bowl" question
+    sp = TabletopEnv(suite="spatial", task=0, image_size=None)
+    sp.reset(seed=0)
+    qs = [q for q, _ in sp.questions()]
+    assert "where is the black bowl now?" not in qs and "where is the plate now?" not in qs
+    assert "where is the ramekin now?" in qs
+    env.close()
+    sp.close()

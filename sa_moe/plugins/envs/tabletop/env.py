@@ -162,6 +162,9 @@ class TabletopEnv:
     """
 
     metadata = {"render_fps": CONTROL_HZ}
+    name = "tabletop"
+    action_dim = 7
+    control_hz = CONTROL_HZ
     num_init_states = NUM_INIT_STATES
 
     def __init__(
@@ -443,13 +446,38 @@ class TabletopEnv:
         )
 
     def defective_instructions(
-        self, rng: np.random.Generator | int | None = None
+        self, rng: np.random.Generator | int | None = None, per_kind: int = 2
     ) -> list[DefectiveInstruction]:
-        """Infeasible instructions for this scene: at least one of each kind ("visual",
+        """Infeasible instructions for this scene: ``per_kind`` of each kind ("visual",
         "semantic", "motion", "out_of_context"), each with its reason."""
         from sa_moe.plugins.envs.tabletop.defective import defective_instructions
 
-        return defective_instructions(self.spec, np.random.default_rng(rng))
+        return defective_instructions(self.spec, np.random.default_rng(rng), per_kind=per_kind)
+
+    def questions(self, facts: dict[str, str] | None = None) -> list[tuple[str, str]]:
+        """Context-grounded (question, answer) pairs from progress facts (default: now).
+
+        "where is the black bowl now?" -> "in the gripper", "what are you holding?" -> "the
+        black bowl", "is the drawer open?" -> "yes"/"no"/"partly", "is the stove on?". Objects
+        whose noun is shared (two black bowls) are left out: the question would be ambiguous.
+        """
+        facts = self.facts() if facts is None else facts
+        nouns = {n: self.noun(n) for n in self._movables}
+        counts: dict[str, int] = {}
+        for v in nouns.values():
+            counts[v] = counts.get(v, 0) + 1
+        out = [
+            (f"where is {nouns[n]} now?", facts[n])
+            for n in self._movables
+            if counts[nouns[n]] == 1 and n in facts
+        ]
+        out.append(("what are you holding?", facts["holding"]))
+        if "drawer" in facts:
+            yes = {"open": "yes", "closed": "no", "partly open": "partly"}[facts["drawer"]]
+            out.append(("is the drawer open?", yes))
+        if "stove" in facts:
+            out.append(("is the stove on?", "yes" if facts["stove"] == "on" else "no"))
+        return out
 
     # ------------------------------------------------------------------ observations and facts
 
