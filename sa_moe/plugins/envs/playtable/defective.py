@@ -148,7 +148,7 @@ def defective_instructions(
                 f"the {b} block is a rectangular box, not {shape}",
             )
         out.append(DefectiveInstruction(text, "visual", reason))
-    for obj in rng.choice(ABSENT_OBJECTS, size=per_kind, replace=False):
+    for obj in rng.choice(ABSENT_OBJECTS, size=per_kind, replace=per_kind > len(ABSENT_OBJECTS)):
         verb = VERBS[rng.integers(len(VERBS))]
         out.append(
             DefectiveInstruction(
@@ -156,8 +156,8 @@ def defective_instructions(
             )
         )
     motions = list(MOTIONS) + _state_motions(env)
-    for i in rng.choice(len(motions), size=per_kind, replace=False):
+    for i in rng.choice(len(motions), size=per_kind, replace=per_kind > len(motions)):
         out.append(DefectiveInstruction(motions[i][0], "motion", motions[i][1]))
-    for i in rng.choice(len(NONSENSE), size=per_kind, replace=False):
+    for i in rng.choice(len(NONSENSE), size=per_kind, replace=per_kind > len(NONSENSE)):
         out.append(DefectiveInstruction(NONSENSE[i][0], "out_of_context", NONSENSE[i][1]))
     return out

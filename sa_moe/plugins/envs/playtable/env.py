@@ -83,9 +83,6 @@ class PlayTableEnv:
         self.task = task
         self._client = p.connect(p.DIRECT)
         self.ids = S.build_scene(self._client)
-        # snapshot of the freshly built world, contact caches included: every reset restores it,
-        # so an episode never depends on what the client simulated before (determinism)
-        self._fresh = p.saveState(physicsClientId=self._client)
         self._rng = np.random.default_rng(0)
         self._task_serial = 0
         self._start: Snapshot | None = None
@@ -436,7 +433,11 @@ class PlayTableEnv:
     def _realise(self, state: SymState) -> None:
         """Put the physical scene into the CALVIN symbolic ``state`` (joints, lights, blocks)."""
         c, t, j, rng = self._client, self.ids.table, self.ids.joints, self._rng
-        p.restoreState(self._fresh, physicsClientId=c)
+        # rebuild the world (3 ms): no contact cache or solver warm start survives from earlier
+        # episodes, so the same seed gives bit-identical episodes whatever ran before
+        self.ids = S.build_scene(c)
+        t, j = self.ids.table, self.ids.joints
+        self._lights = {"lightbulb": -1, "led": -1}
         drawer = S.DRAWER_OPEN if state["drawer"] == "open" else S.DRAWER_CLOSED
         slider = S.SLIDER_LEFT if state["slider"] == "left" else S.SLIDER_RIGHT
         switch = S.SWITCH_LIMIT - 0.005 if state["lightbulb"] else 0.005
@@ -492,9 +493,9 @@ class PlayTableEnv:
                 self._place_block(b, (pos[0], pos[1], top), S.yaw_of(orn) + rng.uniform(-0.2, 0.2))
             else:
                 raise EnvError(f"{ENV}: unknown block location {loc!r} in state {state}")
-        for name in ("base__drawer", "base__slide", "base__switch"):
+        for name, force in S.JOINT_FRICTION.items():  # friction: a zero-velocity motor
             p.setJointMotorControl2(
-                t, j[name], p.VELOCITY_CONTROL, targetVelocity=0, force=2.0, physicsClientId=c
+                t, j[name], p.VELOCITY_CONTROL, targetVelocity=0, force=force, physicsClientId=c
             )
         p.setJointMotorControl2(
             t,

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pybullet as p
 
 from ..base import EnvError
 from . import scene as S
@@ -67,6 +68,7 @@ class ScriptedExpert:
         self._t = 0
         self._still = 0
         self._last = np.zeros(3)
+        self._waited = 0
 
     def reset(self) -> None:
         """Forget the plan (the next call re-plans)."""
@@ -81,6 +83,12 @@ class ScriptedExpert:
         """Next action [7] (the observation is not needed: the expert reads privileged state)."""
         env = self.env
         if self._serial != env._task_serial:
+            if not _settled(env) and self._waited < 30:  # plan on where things come to rest
+                self._waited += 1
+                return self._action(
+                    Waypoint(env._target_pos.copy(), float(env._target_rpy[2]), env._grip)
+                )
+            self._waited = 0
             self._plan = plan(env)
             self._serial, self._i, self._t, self._still = env._task_serial, 0, 0, 0
             self._last = env.tcp_pos()
@@ -116,12 +124,23 @@ class ScriptedExpert:
     def _action(self, wp: Waypoint) -> np.ndarray:
         env = self.env
         a = np.zeros(7)
-        a[:3] = np.clip((wp.pos - env._target_pos) / 0.02, -wp.speed, wp.speed)
+        move = (wp.pos - env._target_pos) / 0.02
+        peak = np.abs(move).max()
+        a[:3] = move * (wp.speed / peak) if peak > wp.speed else move  # straight lines
         a[3] = np.clip(_wrap(math.pi - env._target_rpy[0]) / 0.05, -1, 1)
         a[4] = np.clip(-env._target_rpy[1] / 0.05, -1, 1)
         a[5] = np.clip(_wrap(wp.yaw - env._target_rpy[2]) / 0.05, -1, 1)
         a[6] = wp.grip
         return a
+
+
+def _settled(env: PlayTableEnv) -> bool:
+    """Whether every block is at rest (a block just pushed into the drawer may still slide)."""
+    for uid in env.ids.blocks.values():
+        lin, ang = p.getBaseVelocity(uid, physicsClientId=env._client)
+        if np.linalg.norm(lin) > 0.01 or np.linalg.norm(ang) > 0.1:
+            return False
+    return True
 
 
 # -------------------------------------------------------------------------------------- planning
@@ -210,30 +229,42 @@ class _Planner:
                 self.put_down(held, spot[0], spot[1], S.BLOCK_HALF[held][2])
         self.up()
 
+    def grasp(self, b: str, prefer: float) -> tuple[np.ndarray, float, float]:
+        """Block centre [3], the TCP yaw closing the fingers across its narrowest horizontal side
+        (nearest ``prefer``), and its vertical half extent; works for a block lying on a side."""
+        pos, orn = self.env.block_pose(b)
+        rot = np.asarray(p.getMatrixFromQuaternion(orn.tolist())).reshape(3, 3)
+        half = np.asarray(S.BLOCK_HALF[b])
+        up = int(np.argmax(np.abs(rot[2])))
+        side = [i for i in range(3) if i != up]
+        narrow = min(side, key=lambda i: half[i])
+        axis = rot[:, narrow]
+        yaw = math.atan2(axis[0], -axis[1])  # the fingers close along (sin yaw, -cos yaw)
+        step = math.pi / 2 if abs(half[side[0]] - half[side[1]]) < 1e-3 else math.pi
+        cands = [_wrap(yaw + k * step) for k in range(int(round(2 * math.pi / step)))]
+        return pos, min(cands, key=lambda c: abs(_wrap(c - prefer))), float(half[up])
+
     def pick(self, b: str, lift: float, where: str = "top") -> None:
-        pos, byaw = self.block(b)
-        hz = S.BLOCK_HALF[b][2]
         if where == "cabinet":
-            yaw = grasp_yaw(byaw, math.pi / 2)
+            pos, yaw, hz = self.grasp(b, math.pi / 2)
             z = pos[2]
-            self.go(pos[0], 0.10, max(self.pos[2], SAFE_Z), yaw=yaw, grip=OPEN)
-            self.go(pos[0], 0.10, z + 0.004)
+            # slide in along the finger plates (not straight along y) so a skewed block is not hit
+            u = np.array([math.cos(yaw), math.sin(yaw)])
+            u = u if u[1] > 0 else -u
+            entry = pos[:2] - u * (pos[1] - 0.10) / u[1]
+            self.go(entry[0], 0.10, max(self.pos[2], SAFE_Z), yaw=yaw, grip=OPEN)
+            self.go(entry[0], 0.10, z + 0.004)
             self.go(pos[0], pos[1], z + 0.004, tol=0.004)
             self.go(pos[0], pos[1], z, tol=0.003)
             self.gripper(CLOSE)
             self.go(pos[0], pos[1], z + lift, speed=0.5)
+            self.go(entry[0], 0.10, z + lift)
             return
-        prefer = math.pi / 2 if where == "drawer" else 0.0
-        yaw = grasp_yaw(byaw, prefer)
+        pos, yaw, hz = self.grasp(b, math.pi / 2 if where == "drawer" else 0.0)
         grasp_z = pos[2] + max(0.0, hz - 0.02) * 0.5
         self.grasp_dz = grasp_z - pos[2]
-        self.go(
-            pos[0],
-            pos[1],
-            max(pos[2] + hz + 0.08, self.pos[2] if where != "drawer" else 0.1),
-            yaw=yaw,
-            grip=OPEN,
-        )
+        high = max(pos[2] + hz + 0.08, self.pos[2] if where != "drawer" else 0.1)
+        self.go(pos[0], pos[1], high, yaw=yaw, grip=OPEN)
         self.go(pos[0], pos[1], grasp_z + 0.03)
         self.go(pos[0], pos[1], grasp_z, tol=0.003, speed=0.5)
         self.gripper(CLOSE)
@@ -371,7 +402,6 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         if where == "slider":
             pl.open_slider_side(-1 if pl.block(b)[0][0] < 0 else 1)
             pl.pick(b, 0.045, "cabinet")
-            pl.go(pl.pos[0], 0.10, pl.pos[2])
         else:
             pl.pick(b, 0.10, "drawer" if where == "drawer" else "top")
             pl.up()

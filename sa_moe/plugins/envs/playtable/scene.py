@@ -59,6 +59,10 @@ SWITCH_LIMIT, SWITCH_ON = 0.06, 0.03
 BUTTON_XY = (0.45, 0.0)
 BUTTON_TOP = 0.04
 BUTTON_LIMIT, BUTTON_PRESSED, BUTTON_RELEASED = 0.015, 0.010, 0.004
+# joint friction (N): the drawer and the door run on smooth rails and coast a few cm after a push
+# (so a subtask that ends at CALVIN's threshold still leaves them nearly at their end); the
+# switch is stiff
+JOINT_FRICTION = {"base__drawer": 0.3, "base__slide": 0.3, "base__switch": 2.0}
 LIGHTBULB_POS = (0.22, 0.32, 0.275)
 LED_POS = (0.45, 0.07, 0.006)
 
@@ -310,9 +314,14 @@ def build_scene(client: int) -> SceneIds:
         links[info[12].decode()] = j
     for link in links.values():  # wood on wood: blocks slide a few cm after a flick
         p.changeDynamics(table, link, lateralFriction=0.4, physicsClientId=client)
-    for j in joints.values():  # joint friction: a zero-velocity motor with a small force
+    for name, force in JOINT_FRICTION.items():  # joint friction: a zero-velocity motor
         p.setJointMotorControl2(
-            table, j, p.VELOCITY_CONTROL, targetVelocity=0, force=2.0, physicsClientId=client
+            table,
+            joints[name],
+            p.VELOCITY_CONTROL,
+            targetVelocity=0,
+            force=force,
+            physicsClientId=client,
         )
     blocks = {}
     for name in BLOCKS:
