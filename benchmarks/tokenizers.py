@@ -127,7 +127,7 @@ def main() -> None:
     ours64 = vq_rate(ours, 64, 32, reps)
     ours128 = vq_rate(ours, 128, 16, reps)
     print(
-        f"  ours (codebook 256, 64 ch)  64px -> 8x8: {ours64:8.1f}   128px -> 16x16: {ours128:8.1f}"
+        f"  ours (codebook 256, 32 ch)  64px -> 8x8: {ours64:8.1f}   128px -> 16x16: {ours128:8.1f}"
     )
     emu3 = Emu3ImageTokenizer.from_config()  # full-size Emu3 VQ config, random weights
     e64 = vq_rate(emu3, 64, 1, 1)

@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> VQTrainReport:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--codebook-size", type=int, default=256)
-    p.add_argument("--channels", type=int, default=64)
+    p.add_argument("--channels", type=int, default=32)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="directory to save the trained tokenizer")

@@ -31,7 +31,7 @@ class VQVAEConfig:
 
     codebook_size: int = 256
     code_dim: int = 32
-    channels: int = 64
+    channels: int = 32
     n_down: int = 3
     n_res: int = 1
     ema_decay: float = 0.95
