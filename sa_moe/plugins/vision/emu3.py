@@ -17,7 +17,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from sa_moe.plugins.vision.base import ImageTokenizerError, as_uint8_images, check_ids, grid_shape
+from sa_moe.plugins.vision.base import (
+    ImageTokenizerError,
+    ImageVocabMapping,
+    as_uint8_images,
+    check_ids,
+    grid_shape,
+)
+
+_VQ_PREFIXES = ("model.vqmodel.", "vqmodel.")
 
 
 class Emu3ImageTokenizer:
@@ -35,6 +43,8 @@ class Emu3ImageTokenizer:
         self.spatial_factor = int(vqvae.spatial_scale_factor)
         self._mean = torch.tensor(image_mean, dtype=torch.float32).view(1, 3, 1, 1)
         self._std = torch.tensor(image_std, dtype=torch.float32).view(1, 3, 1, 1)
+        # set by from_pretrained on a full Emu3 checkpoint: codebook ids <-> Emu3 text vocab ids
+        self.vocab_mapping: ImageVocabMapping | None = None
 
     @classmethod
     def from_config(cls, config: Any = None, **config_kwargs: Any) -> Emu3ImageTokenizer:
@@ -51,22 +61,36 @@ class Emu3ImageTokenizer:
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, **kwargs: Any) -> Emu3ImageTokenizer:
-        """Load ``Emu3VQVAE`` weights from a local directory (never from a hub)."""
+        """Load from a local directory (never from a hub).
+
+        Either an ``Emu3VQVAE`` directory (model_type ``emu3_vqgan``) or a full Emu3 checkpoint
+        (model_type ``emu3``), of which only the ``vqmodel`` weights are read; the latter also
+        sets ``vocab_mapping`` from its ``vocabulary_map`` (the ``<|visual token N|>`` block).
+        """
         from transformers import Emu3VQVAE
 
         d = Path(directory)
         if not (d / "config.json").is_file():
             raise ImageTokenizerError(
                 f"Emu3ImageTokenizer.from_pretrained: {d} has no config.json; pass a local "
-                "directory written by Emu3VQVAE.save_pretrained"
+                "directory written by Emu3VQVAE.save_pretrained or an Emu3 checkpoint"
             )
-        model = Emu3VQVAE.from_pretrained(str(d), local_files_only=True, **kwargs)
+        cfg = json.loads((d / "config.json").read_text())
+        mapping = None
+        if cfg.get("model_type") == "emu3":
+            model = _vqvae_from_full_checkpoint(d, cfg)
+            if cfg.get("vocabulary_map"):
+                mapping = ImageVocabMapping.from_emu3_vocab(cfg["vocabulary_map"])
+        else:
+            model = Emu3VQVAE.from_pretrained(str(d), local_files_only=True, **kwargs)
         stats: dict[str, Any] = {}
         pre = d / "preprocessor_config.json"
         if pre.is_file():
-            cfg = json.loads(pre.read_text())
-            stats = {k: cfg[k] for k in ("image_mean", "image_std") if k in cfg}
-        return cls(model, **stats)
+            pcfg = json.loads(pre.read_text())
+            stats = {k: pcfg[k] for k in ("image_mean", "image_std") if k in pcfg}
+        tok = cls(model, **stats)
+        tok.vocab_mapping = mapping
+        return tok
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write the VQ-VAE weights/config and the mean/std used for pixels."""
@@ -102,3 +126,43 @@ class Emu3ImageTokenizer:
         pixels = self.vqvae.decode(t).float()
         pixels = (pixels * self._std + self._mean).clamp(0.0, 1.0)
         return (pixels * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
+
+
+def _vqvae_from_full_checkpoint(d: Path, cfg: dict) -> Any:
+    """Build Emu3VQVAE from a full Emu3 checkpoint's ``vq_config`` and its ``vqmodel.*`` tensors."""
+    from safetensors import safe_open
+    from transformers import Emu3VQVAE, Emu3VQVAEConfig
+
+    index = d / "model.safetensors.index.json"
+    if index.is_file():
+        shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+    elif (d / "model.safetensors").is_file():
+        shards = ["model.safetensors"]
+    else:
+        raise ImageTokenizerError(
+            f"Emu3ImageTokenizer.from_pretrained: {d} is an Emu3 checkpoint without safetensors "
+            "weights (model.safetensors or model.safetensors.index.json)"
+        )
+    state: dict[str, torch.Tensor] = {}
+    for shard in shards:
+        with safe_open(str(d / shard), framework="pt") as f:
+            for key in f.keys():
+                for prefix in _VQ_PREFIXES:
+                    if key.startswith(prefix):
+                        state[key[len(prefix) :]] = f.get_tensor(key)
+                        break
+    if not state:
+        raise ImageTokenizerError(
+            f"Emu3ImageTokenizer.from_pretrained: no tensors under {' or '.join(_VQ_PREFIXES)} in "
+            f"{d}; is this an Emu3 checkpoint with its VQ-VAE?"
+        )
+    vq_cfg = dict(cfg.get("vq_config") or {})
+    vq_cfg.pop("model_type", None)
+    model = Emu3VQVAE(Emu3VQVAEConfig(**vq_cfg))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ImageTokenizerError(
+            f"Emu3ImageTokenizer.from_pretrained: the VQ-VAE weights in {d} do not match its "
+            f"vq_config (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
+    return model.eval()

@@ -99,3 +99,37 @@ def test_default_config_has_emu3_factor():
     assert Emu3VQVAE is not None
     cfg = Emu3VQVAEConfig()
     assert 2 ** (len(cfg.channel_multiplier) - 1) == 8 and cfg.codebook_size == 32768
+
+
+def test_loads_the_vq_of_a_full_emu3_checkpoint(tmp_path):
+    from transformers import Emu3Config, Emu3ForConditionalGeneration
+
+    vocab = {f"t{i}": i for i in range(100)}
+    vocab.update({f"<|visual token {i:06d}|>": 100 + i for i in range(64)})
+    vocab.update({"<image>": 164, "<|extra_200|>": 165})
+    text = dict(
+        vocab_size=167,
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        num_key_value_heads=2,
+        pad_token_id=166,
+        bos_token_id=0,
+        eos_token_id=1,
+    )
+    torch.manual_seed(1)
+    full = Emu3ForConditionalGeneration(
+        Emu3Config(vq_config=TINY, text_config=text, vocabulary_map=vocab)
+    ).eval()
+    full.save_pretrained(tmp_path)
+    tok = Emu3ImageTokenizer.from_pretrained(tmp_path)
+    assert tok.vocab_mapping == ImageVocabMapping(100, 64, len(vocab))
+    x = frames(1, 64)
+    pixels = torch.from_numpy(x).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+    with torch.no_grad():
+        ref = full.model.vqmodel.encode(pixels, image_sizes=torch.tensor([[64, 64]])).image_tokens
+    torch.testing.assert_close(tok.encode(x)[0], ref[0])
+    # Emu3's own mapping of codebook ids to text-vocabulary ids agrees with ours
+    emu3_bpe = full.model.vocabulary_mapping.convert_img2bpe(ref[0])[:, :-1]  # drop EOL column
+    torch.testing.assert_close(tok.vocab_mapping.to_expert(ref[0]), emu3_bpe.long())
