@@ -411,3 +411,23 @@ def test_defective_instructions_cover_four_kinds(env):
     assert "open the drawer further" in state_based
     env.reset(seed=0, options={"task": "open_drawer"})  # drawer closed
     assert "close the drawer more" in {t for t, _ in _state_motions(env)}
+
+
+def test_ten_hz_demonstrations_and_questions():
+    e = PlayTableEnv(task="place_in_drawer", image_size=16)
+    try:
+        ep = e.record(seed=3, action_repeat=3)  # 10 Hz: 10 actions per 1 s block
+        assert ep.success and ep.control_hz == pytest.approx(10.0)
+        assert ep.info["control_steps"] <= 3 * ep.steps and ep.info["control_steps"] > 3 * (
+            ep.steps - 1
+        )
+        assert ep.frames["rgb_static"].shape[0] == ep.steps
+        qa = dict(e.questions())
+        held = ep.facts[0]["holding"].split()[1]  # started holding a block (place needs one)
+        assert qa[f"where is the {held} block now?"] == "in the drawer"
+        assert qa["what are you holding?"] == "nothing" and qa["is the drawer open?"] == "yes"
+        assert dict(e.questions(ep.facts[0]))["what are you holding?"] == f"the {held} block"
+    finally:
+        e.close()
+    with pytest.raises(EnvError, match="action_repeat"):
+        PlayTableEnv(cameras=()).record(seed=0, action_repeat=0)

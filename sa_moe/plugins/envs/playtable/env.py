@@ -529,51 +529,80 @@ class PlayTableEnv:
         self.task, self._task_serial = task, keep
 
     # ------------------------------------------------------------------ experts, data
-    def scripted_expert(self) -> Callable[[Any], np.ndarray]:
+    def scripted_expert(self, action_repeat: int = 1) -> Callable[[Any], np.ndarray]:
         """A waypoint policy ``obs -> action [7]`` using privileged state; it re-plans whenever the
-        task changes (``reset``/``set_task``), so one expert serves a whole chain."""
+        task changes (``reset``/``set_task``), so one expert serves a whole chain.
+        ``action_repeat`` > 1 scales its deltas for actions held that many control steps (3 gives
+        10 Hz demonstrations: 10 actions per 1 s block)."""
         from .experts import ScriptedExpert
 
-        return ScriptedExpert(self)
+        return ScriptedExpert(self, action_repeat=action_repeat)
 
     def record(
         self,
         policy: Callable[[Any], Any] | None = None,
         seed: int | None = None,
         max_steps: int | None = None,
+        action_repeat: int = 1,
+        stop_on_success: bool = True,
     ) -> Episode:
-        """Roll out ``policy`` (default: the scripted expert) from ``reset(seed)`` until success or
-        ``max_steps``; frames hold the observation before each action."""
+        """Roll out ``policy`` (default: the scripted expert) from ``reset(seed)`` for at most
+        ``max_steps`` control steps (default ``self.max_steps``), stopping at success unless told
+        not to. Each recorded step holds the observation before the action, the action, the
+        robot/scene state and the progress facts; ``action_repeat`` holds each action that many
+        control steps (3: 10 Hz demonstrations)."""
+        if action_repeat < 1:
+            raise EnvError(f"{ENV}: action_repeat must be >= 1, got {action_repeat}")
         obs, _ = self.reset(seed=seed)
-        policy = policy or self.scripted_expert()
+        policy = policy or self.scripted_expert(action_repeat=action_repeat)
+        limit = self.max_steps if max_steps is None else int(max_steps)
         frames: dict[str, list[np.ndarray]] = {c: [] for c in self.cameras}
         actions, states, facts = [], [], []
-        success = False
-        for _ in range(max_steps or self.max_steps):
+        success, control = False, 0
+        while control < limit and not (success and stop_on_success):
             for c in self.cameras:
                 frames[c].append(obs[c])
             states.append({"robot_obs": obs["robot_obs"], "scene_obs": obs["scene_obs"]})
             facts.append(self.facts())
             action = np.asarray(policy(obs), dtype=np.float64)
             actions.append(action)
-            obs, _, terminated, truncated, info = self.step(action)
-            if terminated or truncated:
-                success = bool(info["success"])
-                break
+            for _ in range(action_repeat):
+                obs, _, _, _, info = self.step(action)
+                control += 1
+                success = success or bool(info["success"])
+                if (success and stop_on_success) or control >= limit:
+                    break
+        sizes = {c: self.sizes[c] for c in self.cameras}
         return Episode(
             env=ENV,
             task=str(self.task),
             instruction=self.instruction,
             seed=-1 if seed is None else int(seed),
-            frames={c: np.stack(v) for c, v in frames.items()},
-            actions=np.stack(actions),
+            frames={
+                c: np.stack(v) if v else np.zeros((0, sizes[c], sizes[c], 3), np.uint8)
+                for c, v in frames.items()
+            },
+            actions=np.stack(actions) if actions else np.zeros((0, 7)),
             states=states,
             facts=facts,
             success=success,
             steps=len(actions),
-            control_hz=self.control_hz,
-            info={"final_facts": self.facts()},
+            control_hz=self.control_hz / action_repeat,
+            info={"control_steps": control, "final_facts": self.facts()},
         )
+
+    def questions(self, facts: dict[str, str] | None = None) -> list[tuple[str, str]]:
+        """Context-grounded (question, answer) pairs from progress facts (default: now):
+        "where is the red block now?" -> "in the drawer", "what are you holding?", "is the drawer
+        open?", "is the light bulb on?", "is the led on?", "where is the sliding door?"."""
+        facts = self.facts() if facts is None else facts
+        out = [(f"where is the {b} block now?", facts[f"{b}_block"]) for b in S.BLOCKS]
+        out.append(("what are you holding?", facts["holding"]))
+        out.append(("is the drawer open?", "yes" if facts["drawer"] == "open" else "no"))
+        out.append(("is the light bulb on?", "yes" if facts["lightbulb"] == "on" else "no"))
+        out.append(("is the led on?", "yes" if facts["led"] == "on" else "no"))
+        out.append(("where is the sliding door?", f"on the {facts['sliding_door']}"))
+        return out
 
     def defective_instructions(
         self, rng: np.random.Generator, per_kind: int = 2
@@ -582,7 +611,7 @@ class PlayTableEnv:
         motion, out_of_context) for the current scene, each with a reason."""
         from .defective import defective_instructions
 
-        return defective_instructions(rng, self, per_kind)
+        return defective_instructions(np.random.default_rng(rng), self, per_kind)
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""

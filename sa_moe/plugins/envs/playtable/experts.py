@@ -60,8 +60,11 @@ def _extent(block: str, yaw: float) -> float:
 class ScriptedExpert:
     """Policy ``obs -> action [7]`` for ``env``'s current task; re-plans when the task changes."""
 
-    def __init__(self, env: PlayTableEnv) -> None:
+    def __init__(self, env: PlayTableEnv, action_repeat: int = 1) -> None:
+        if action_repeat < 1:
+            raise EnvError(f"playtable expert: action_repeat must be >= 1, got {action_repeat}")
         self.env = env
+        self.repeat = action_repeat
         self._serial: int | None = None
         self._plan: list[Waypoint] = []
         self._i = 0
@@ -124,12 +127,13 @@ class ScriptedExpert:
     def _action(self, wp: Waypoint) -> np.ndarray:
         env = self.env
         a = np.zeros(7)
-        move = (wp.pos - env._target_pos) / 0.02
+        k = self.repeat  # the action is held k control steps: ask for 1/k of the way each
+        move = (wp.pos - env._target_pos) / (0.02 * k)
         peak = np.abs(move).max()
         a[:3] = move * (wp.speed / peak) if peak > wp.speed else move  # straight lines
-        a[3] = np.clip(_wrap(math.pi - env._target_rpy[0]) / 0.05, -1, 1)
-        a[4] = np.clip(-env._target_rpy[1] / 0.05, -1, 1)
-        a[5] = np.clip(_wrap(wp.yaw - env._target_rpy[2]) / 0.05, -1, 1)
+        a[3] = np.clip(_wrap(math.pi - env._target_rpy[0]) / (0.05 * k), -1, 1)
+        a[4] = np.clip(-env._target_rpy[1] / (0.05 * k), -1, 1)
+        a[5] = np.clip(_wrap(wp.yaw - env._target_rpy[2]) / (0.05 * k), -1, 1)
         a[6] = wp.grip
         return a
 
@@ -242,7 +246,14 @@ class _Planner:
         yaw = math.atan2(axis[0], -axis[1])  # the fingers close along (sin yaw, -cos yaw)
         step = math.pi / 2 if abs(half[side[0]] - half[side[1]]) < 1e-3 else math.pi
         cands = [_wrap(yaw + k * step) for k in range(int(round(2 * math.pi / step)))]
-        return pos, min(cands, key=lambda c: abs(_wrap(c - prefer))), float(half[up])
+
+        # the fingers are symmetric: yaw and yaw + pi grasp alike, so take the candidate nearest
+        # ``prefer`` modulo pi, and of two such the one nearest the current yaw (least turning)
+        def cost(c: float) -> tuple[float, float]:
+            off = min(abs(_wrap(c - prefer)), abs(_wrap(c - prefer - math.pi)))
+            return round(off, 3), abs(_wrap(c - self.yaw))
+
+        return pos, min(cands, key=cost), float(half[up])
 
     def pick(self, b: str, lift: float, where: str = "top") -> None:
         if where == "cabinet":
@@ -412,13 +423,15 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         q = env.joint("base__slide")
         inner = S.CAB_X[1] - 0.02
         lo, hi = max((-inner, -q), (inner - q, inner), key=lambda r: r[1] - r[0])  # wider opening
-        lo, hi = lo + 0.065, hi - 0.065
+        lo, hi = lo + 0.08, hi - 0.075  # the palm spans +-6 cm across the fingers
         xs = np.linspace(lo, hi, 5) if hi > lo else [(lo + hi) / 2]
         shelf = [pl.block(o)[0][0] for o in S.BLOCKS if o != b and pl.block(o)[0][1] > S.CAB_Y[0]]
         x = float(max(xs, key=lambda x: min([abs(x - o) for o in shelf] + [1.0])))
         bpos, _ = pl.block(b)
         dz = bpos[2] - env.tcp_pos()[2]
-        yaw = grasp_yaw(pl.yaw, math.pi / 2)
+        # fingers square to the cabinet (the block turns with them): the open fingers then slide
+        # out along y without sweeping the block, and a later pick finds it square too
+        yaw = math.pi / 2 if abs(_wrap(pl.yaw - math.pi / 2)) <= math.pi / 2 else -math.pi / 2
         zc = S.PLANK_TOP + S.BLOCK_HALF[b][2]
         pl.up()
         pl.go(x, 0.10, pl.pos[2], yaw=yaw)
