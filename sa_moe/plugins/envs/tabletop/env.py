@@ -9,15 +9,18 @@ Observation (dict, LIBERO's keys): ``agentview_image`` and ``robot0_eye_in_hand_
 ``robot0_eef_pos`` (3,), ``robot0_eef_quat`` (4,, x y z w as robosuite), ``robot0_gripper_qpos``
 (2,: left finger, minus right finger, as robosuite's Panda gripper) and ``robot0_gripper_qvel``.
 
-Grasping: the gripper is a mocap body (moved kinematically, its path interpolated over the
-physics substeps) with two position-controlled slide fingers. A grasp forms when the gripper is
-commanded closed (``a[6] > 0``) and both finger pads touch the same graspable body. A free object
-is then carried rigidly with the gripper (a kinematic attachment); the drawer (by its handle) and
-the stove knob are held by a weld constraint, so their joints still govern how they move. The
-grasp ends when the gripper is commanded open (``a[6] < 0``) and the object falls from there.
-This is the documented stand-in for frictional grasping, which slips at the 10 ms physics step we
-use for speed (and bites into thin primitives); placing, stacking, pushing, the drawer and the
-knob are physical. Physics: 10 ms steps, 5 per 20 Hz control step.
+Grasping: the gripper (``robot="gripper"``, the default) is a mocap body moved kinematically,
+its path interpolated over the physics substeps, with two position-controlled slide fingers; with
+``robot="arm"`` the same gripper sits on a 7-DoF arm whose joints follow damped-least-squares IK
+of the commanded TCP pose. A grasp forms when the gripper is commanded closed (``a[6] > 0``) and
+both finger pads touch the same graspable body. A free object is then carried rigidly with the
+gripper (a kinematic attachment); a grasped drawer handle or stove knob makes the drawer slide /
+the knob turn with the gripper along its joint, within the joint's range (the grasp slips when
+the gripper leaves the handle or pulls past a stop). The grasp ends when the gripper is
+commanded open (``a[6] < 0``) and the object falls from there. This is the documented stand-in
+for frictional grasping, which slips at the 10 ms physics step we use for speed (and bites into
+thin primitives); placing, stacking, pushing and falling are physical. Physics: 10 ms steps,
+5 per 20 Hz control step.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ import mujoco  # noqa: E402  (MUJOCO_GL must be set before this import)
 from sa_moe.plugins.envs.tabletop import objects as O  # noqa: E402
 from sa_moe.plugins.envs.tabletop.language import Goal  # noqa: E402
 from sa_moe.plugins.envs.tabletop.scene import (  # noqa: E402
+    ARM_JOINTS,
+    ARM_SEED,
     CONTROL_HZ,
     FINGER_OPEN,
     HOME,
@@ -60,6 +65,7 @@ POS_SCALE = 0.05  # metres per unit action per step
 ROT_SCALE = 0.5  # radians per unit action per step
 WORKSPACE = ((-0.42, 0.42), (-0.36, 0.36), (0.021, 0.5))  # TCP limits [m]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
+ROBOTS = ("gripper", "arm")  # floating mocap gripper (default) or a 7-DoF arm driven by DLS IK
 SETTLE_STEPS = 20  # physics steps after a reset (0.2 s) so objects come to rest
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
@@ -175,8 +181,12 @@ class TabletopEnv:
         cameras: Sequence[str] = CAMERAS,
         max_steps: int | None = None,
         instruction_index: int = 0,
+        robot: str = "gripper",
     ) -> None:
         self.spec: TaskSpec = get_task(suite, task)
+        if robot not in ROBOTS:
+            raise EnvError(f"tabletop: unknown robot {robot!r}; available: {', '.join(ROBOTS)}")
+        self.robot = robot
         self.suite = suite
         self.goal: Goal = self.spec.goal
         if image_size is not None and (not isinstance(image_size, int) or image_size < 8):
@@ -199,22 +209,30 @@ class TabletopEnv:
         self.instruction_index = instruction_index
 
         offscreen = max(256, self.image_size or 0)
-        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.spec, offscreen))
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.spec, offscreen, robot))
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._body = {m.body(i).name: i for i in range(m.nbody)}
         self._movables = [n for n, k in self.spec.objects.items() if O.CATALOGUE[k].movable]
         self._qadr = {n: int(m.jnt_qposadr[m.joint(f"{n}_free").id]) for n in self._movables}
         self._vadr = {n: int(m.jnt_dofadr[m.joint(f"{n}_free").id]) for n in self._movables}
-        self._weld = {}
-        for i in range(m.neq):
-            name = m.equality(i).name
-            if name.startswith("grasp_"):
-                self._weld[name[len("grasp_") :]] = i
-        self._graspable_body = {self._body[b]: b for b in self._weld}
+        graspable = list(self._movables)
+        graspable += [b for b in ("cabinet_drawer", "stove_knob") if b in self._body]
+        self._graspable_body = {self._body[b]: b for b in graspable}
+        # a held drawer/knob: (qpos adr, dof adr, value, TCP pos, TCP yaw at the grasp, range)
+        self._joint_hold: tuple | None = None
+        self._joint_last = 0.0
         self._pad = (m.geom("pad_left").id, m.geom("pad_right").id)
         self._grip_body = self._body["gripper"]
-        self._mocap = int(m.body_mocapid[self._grip_body])
+        self._mocap = int(m.body_mocapid[self._grip_body])  # -1 on the arm
+        self._site = m.site("grip_site").id
+        if robot == "arm":
+            jids = [m.joint(j).id for j in ARM_JOINTS]
+            self._arm_q = np.array([m.jnt_qposadr[j] for j in jids])
+            self._arm_v = np.array([m.jnt_dofadr[j] for j in jids])
+            self._arm_range = m.jnt_range[jids].copy()
+            self._ik_data = mujoco.MjData(m)
+        self._home_q: np.ndarray | None = None
         self._fingers = (
             int(m.jnt_qposadr[m.joint("finger_left_slide").id]),
             int(m.jnt_qposadr[m.joint("finger_right_slide").id]),
@@ -286,8 +304,8 @@ class TabletopEnv:
             d.qpos[self._drawer_q] = lay.drawer
         if self._knob_q is not None:
             d.qpos[self._knob_q] = lay.knob
-        d.eq_active[:] = 0
         self.held = None
+        self._joint_hold = None
         mujoco.mj_kinematics(m, d)
         # Movables: loose ones first, then the ones that start on a movable support.
         order = sorted(self._movables, key=lambda n: lay.poses[n].on in self._movables)
@@ -302,13 +320,24 @@ class TabletopEnv:
             d.qpos[a : a + 3] = (x, y, z + 0.0005)
             d.qpos[a + 3 : a + 7] = yaw_quat(pose.yaw)
             mujoco.mj_kinematics(m, d)
-        d.mocap_pos[self._mocap] = HOME
-        d.mocap_quat[self._mocap] = (1.0, 0.0, 0.0, 0.0)
+        if self.robot == "gripper":
+            d.mocap_pos[self._mocap] = HOME
+            d.mocap_quat[self._mocap] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            if self._home_q is None:  # the arm's home: TCP at HOME, fingers down
+                self._home_q = self._ik(
+                    np.array(HOME), np.array([1.0, 0, 0, 0]), np.array(ARM_SEED), iters=200
+                )
+            d.qpos[self._arm_q] = self._home_q
         for q in self._fingers:
             d.qpos[q] = FINGER_OPEN
         d.ctrl[:] = FINGER_OPEN
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, nstep=SETTLE_STEPS)
+        if self.robot == "arm":  # the arm holds its pose while the objects settle
+            d.qpos[self._arm_q] = self._home_q
+            d.qvel[self._arm_v] = 0.0
+            mujoco.mj_kinematics(m, d)
         self._update_visuals()
         self.steps = 0
         self._success = self.goal.holds(self)
@@ -322,8 +351,7 @@ class TabletopEnv:
             raise EnvError("tabletop: call reset(seed=...) before step()")
         a = np.clip(validate_action(action, 7, env="tabletop"), -1.0, 1.0)
         m, d = self.model, self.data
-        p0 = d.mocap_pos[self._mocap].copy()
-        q0 = d.mocap_quat[self._mocap].copy()
+        p0, q0 = self.tcp_pos(), self.tcp_quat()
         p1 = p0 + POS_SCALE * a[:3]
         for k in range(3):
             p1[k] = min(max(p1[k], WORKSPACE[k][0]), WORKSPACE[k][1])
@@ -334,19 +362,38 @@ class TabletopEnv:
         # neither crush into the welded body nor let go before the gripper is commanded open.
         d.ctrl[:] = self._held_ctrl if self.held is not None else FINGER_OPEN * (1.0 - a[6]) / 2.0
         carried = self.held if self.held in self._qadr else None
+        jointed = self.held if self._joint_hold is not None else None
         rotating = bool(np.any(rot))
+        if self.robot == "arm":
+            qa0 = d.qpos[self._arm_q].copy()
+            q1 = quat_mul(quat_from_rotvec(rot), q0)
+            qa1 = self._ik(p1, q1 / np.linalg.norm(q1), qa0)
         for k in range(1, SUBSTEPS + 1):
             f = k / SUBSTEPS
-            d.mocap_pos[self._mocap] = p0 + f * (p1 - p0)
-            if rotating:
-                q = quat_mul(quat_from_rotvec(f * rot), q0)
-                q = q / np.linalg.norm(q)
-                d.mocap_quat[self._mocap] = q
-            else:
-                q = q0
+            if self.robot == "gripper":
+                d.mocap_pos[self._mocap] = p0 + f * (p1 - p0)
+                if rotating:
+                    q = quat_mul(quat_from_rotvec(f * rot), q0)
+                    q = q / np.linalg.norm(q)
+                    d.mocap_quat[self._mocap] = q
+                else:
+                    q = q0
+                pos = d.mocap_pos[self._mocap]
+            else:  # joint-space interpolation to the IK solution; the arm tracks it exactly
+                d.qpos[self._arm_q] = qa0 + f * (qa1 - qa0)
+                d.qvel[self._arm_v] = 0.0
+                if carried is not None or jointed is not None:
+                    mujoco.mj_kinematics(m, d)
+                pos, q = d.site_xpos[self._site].copy(), d.xquat[self._grip_body].copy()
             if carried is not None:
-                self._carry(carried, d.mocap_pos[self._mocap], q)
+                self._carry(carried, pos, q)
+            elif jointed is not None and self.held == jointed:
+                self._follow(pos, q)
             mujoco.mj_step(m, d)
+        if self.robot == "arm":  # land exactly on the solution (gravity acted for one step)
+            d.qpos[self._arm_q] = qa1
+            d.qvel[self._arm_v] = 0.0
+            mujoco.mj_kinematics(m, d)
         if a[6] > 0 and self.held is None:
             self._try_grasp()
         self._update_visuals()
@@ -483,15 +530,17 @@ class TabletopEnv:
 
     def _obs(self) -> dict[str, np.ndarray]:
         d = self.data
-        q = d.mocap_quat[self._mocap]
+        q = self.tcp_quat()
         fl, fr = self._fingers
         vl, vr = self._finger_dofs
         obs = {
-            "robot0_eef_pos": d.mocap_pos[self._mocap].copy(),
+            "robot0_eef_pos": self.tcp_pos(),
             "robot0_eef_quat": np.array([q[1], q[2], q[3], q[0]]),
             "robot0_gripper_qpos": np.array([d.qpos[fl], -d.qpos[fr]]),
             "robot0_gripper_qvel": np.array([d.qvel[vl], -d.qvel[vr]]),
         }
+        if self.robot == "arm":
+            obs["robot0_joint_pos"] = d.qpos[self._arm_q].copy()
         if self._renderer is not None:
             for c in self.cameras:
                 self._renderer.update_scene(d, camera=c)
@@ -511,8 +560,8 @@ class TabletopEnv:
         d = self.data
         poses = {n: d.qpos[self._qadr[n] : self._qadr[n] + 7].copy() for n in self._movables}
         return {
-            "eef_pos": d.mocap_pos[self._mocap].copy(),
-            "eef_quat": d.mocap_quat[self._mocap].copy(),
+            "eef_pos": self.tcp_pos(),
+            "eef_quat": self.tcp_quat(),
             "gripper_qpos": np.array([d.qpos[self._fingers[0]], d.qpos[self._fingers[1]]]),
             "objects": poses,
             "drawer": self.drawer_opening(),
@@ -564,6 +613,48 @@ class TabletopEnv:
         return out
 
     # ------------------------------------------------------------------ scene queries (predicates)
+
+    def tcp_pos(self) -> np.ndarray:
+        """Position of the TCP (between the finger pads) [3]."""
+        if self.robot == "gripper":
+            return self.data.mocap_pos[self._mocap].copy()
+        return self.data.site_xpos[self._site].copy()
+
+    def tcp_quat(self) -> np.ndarray:
+        """Orientation of the gripper, w-first quaternion [4] (identity = fingers down)."""
+        if self.robot == "gripper":
+            return self.data.mocap_quat[self._mocap].copy()
+        q = self.data.xquat[self._grip_body].copy()
+        return q if q[0] >= 0 else -q
+
+    def _ik(self, pos: np.ndarray, quat: np.ndarray, q0: np.ndarray, iters: int = 12) -> np.ndarray:
+        """Damped-least-squares IK of the arm: joint angles [7] putting the TCP at ``pos`` with
+        orientation ``quat``, started from ``q0`` and clipped to the joint ranges."""
+        m, d = self.model, self._ik_data
+        d.qpos[:] = self.data.qpos
+        q = np.array(q0, dtype=np.float64)
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        lam2 = 0.05**2
+        for _ in range(iters):
+            d.qpos[self._arm_q] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            e = np.concatenate(
+                [
+                    pos - d.site_xpos[self._site],
+                    quat_to_rotvec(quat_mul(quat, quat_conj(d.xquat[self._grip_body]))),
+                ]
+            )
+            if np.linalg.norm(e[:3]) < 1e-5 and np.linalg.norm(e[3:]) < 1e-4:
+                break
+            mujoco.mj_jacSite(m, d, jacp, jacr, self._site)
+            J = np.vstack([jacp[:, self._arm_v], jacr[:, self._arm_v]])
+            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
+            n = float(np.linalg.norm(dq))
+            if n > 0.5:
+                dq *= 0.5 / n
+            q = np.clip(q + dq, self._arm_range[:, 0], self._arm_range[:, 1])
+        return q
 
     def drawer_opening(self) -> float:
         """Drawer opening [m] (0 shut, 0.14 fully open); 0 when the scene has no cabinet."""
@@ -745,12 +836,18 @@ class TabletopEnv:
             # A free object is carried kinematically (exactly with the gripper): a soft weld
             # lags by centimetres at 0.8 m/s and the pads then bite into the object.
             self._carry_rel = (rel_p, rel_q)
-        else:  # the drawer and the knob: a weld, their joints do the rest
-            eq = self._weld[name]
-            m.eq_data[eq, 0:3] = 0.0
-            m.eq_data[eq, 3:6] = rel_p
-            m.eq_data[eq, 6:10] = rel_q
-            d.eq_active[eq] = 1
+        else:  # the drawer / the knob follow the gripper along their joint
+            j = m.joint("cabinet_drawer_slide" if name == "cabinet_drawer" else "stove_knob_hinge")
+            qa, va = int(m.jnt_qposadr[j.id]), int(m.jnt_dofadr[j.id])
+            self._joint_hold = (
+                qa,
+                va,
+                float(d.qpos[qa]),
+                self.tcp_pos(),
+                quat_yaw(self.tcp_quat()),
+                tuple(m.jnt_range[j.id]),
+            )
+            self._joint_last = float(d.qpos[qa])
         self.held = name
         self._held_ctrl = np.array([max(d.qpos[q] - 0.002, 0.0) for q in self._fingers])
 
@@ -764,10 +861,30 @@ class TabletopEnv:
         v = self._vadr[name]
         self.data.qvel[v : v + 6] = 0.0
 
+    def _follow(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """Move the held drawer (along -y) or knob (about z) with the gripper, within the
+        joint's range; the grasp slips when the gripper leaves the handle or pulls past a stop."""
+        qa, va, v0, p0, yaw0, (lo, hi) = self._joint_hold
+        if self.held == "cabinet_drawer":
+            v = v0 - float(pos[1] - p0[1])
+            off = math.hypot(float(pos[0] - p0[0]), float(pos[2] - p0[2]))
+        else:
+            dyaw = quat_yaw(quat) - yaw0
+            v = v0 + (dyaw + math.pi) % (2 * math.pi) - math.pi
+            off = float(np.linalg.norm(pos - p0))
+        vc = min(max(v, lo), hi)
+        if off > 0.02 or abs(v - vc) > 0.02:
+            self._release()
+            return
+        # Start the step from the last commanded value with the velocity that reaches ``vc``: the
+        # joint lands on the command, and what rests in the drawer rides along by friction.
+        self.data.qpos[qa] = self._joint_last
+        self.data.qvel[va] = (vc - self._joint_last) / self.model.opt.timestep
+        self._joint_last = vc
+
     def _release(self) -> None:
-        if self.held is not None:
-            self.data.eq_active[self._weld[self.held]] = 0
-            self.held = None
+        self.held = None
+        self._joint_hold = None
 
     def _update_visuals(self) -> None:
         if self._burner is not None:

@@ -98,9 +98,9 @@ class ScriptedExpert:
             if step.resolved is None:
                 step.resolved = step.target()
             pos, yaw = step.resolved
-            cur = env.data.mocap_pos[env._mocap]
+            cur = env.tcp_pos()
             err = pos - cur
-            q = env.data.mocap_quat[env._mocap]
+            q = env.tcp_quat()
             rv = quat_to_rotvec(quat_mul(yaw_quat(yaw), quat_conj(q)))
             if np.linalg.norm(err) < step.tol and np.linalg.norm(rv) < 0.02:
                 return None
@@ -230,9 +230,9 @@ class ScriptedExpert:
         env = self.env
 
         def target() -> tuple[np.ndarray, float]:
-            p = env.data.mocap_pos[env._mocap].copy()
+            p = env.tcp_pos()
             p[2] = max(p[2], z)
-            return p, quat_yaw(env.data.mocap_quat[env._mocap])
+            return p, quat_yaw(env.tcp_quat())
 
         return _Move(target, grip)
 
@@ -269,7 +269,7 @@ class ScriptedExpert:
                 bottom = top - 0.008 + O.CATALOGUE[env.spec.objects[dest]].height + 0.008
             held_off = off
             if env.held == obj:
-                held_off = env.data.mocap_pos[env._mocap][2] - env._bottom_z(obj)
+                held_off = env.tcp_pos()[2] - env._bottom_z(obj)
             return bottom + held_off
 
         def above_dest() -> tuple[np.ndarray, float]:
@@ -348,8 +348,8 @@ class ScriptedExpert:
             return np.array([p[0], p[1], z]), 0.0
 
         def twist() -> tuple[np.ndarray, float]:
-            p = env.data.mocap_pos[env._mocap].copy()
-            yaw = quat_yaw(env.data.mocap_quat[env._mocap])
+            p = env.tcp_pos()
+            yaw = quat_yaw(env.tcp_quat())
             return p, yaw + (angle - env.knob_angle())
 
         return [
@@ -359,5 +359,5 @@ class ScriptedExpert:
             _Move(twist, 1.0),
             _Grip(-1.0, 3),
             self._move_up(z_empty, -1.0),
-            _Move(lambda: (env.data.mocap_pos[env._mocap].copy(), 0.0), -1.0),
+            _Move(lambda: (env.tcp_pos(), 0.0), -1.0),
         ]

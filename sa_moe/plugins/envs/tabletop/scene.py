@@ -38,11 +38,13 @@ def _look_at_xyaxes(pos: tuple[float, float, float], target: tuple[float, float,
     return " ".join(f"{v:.5f}" for v in (*x, *y))
 
 
-def gripper_xml() -> str:
-    """A mocap-driven floating parallel gripper; its frame origin is the TCP (between the pads).
+def gripper_xml(mocap: bool = True, pos: str | None = None, quat: str = "1 0 0 0") -> str:
+    """The parallel gripper; its frame origin is the TCP (between the pads), fingers along -z.
 
-    Two slide-jointed fingers close along the gripper's x axis; only the pads collide (the palm
-    and stems are visual), so the gripper can reach into drawers and baskets.
+    ``mocap=True``: a floating mocap body (the default robot). Otherwise a plain body to mount on
+    the arm's flange at ``pos``/``quat``. Two slide-jointed fingers close along the gripper's x
+    axis; only the pads collide (the palm and stems are visual), so the gripper can reach into
+    drawers and baskets.
     """
     px, py, pz = PAD_HALF
     eye = _look_at_xyaxes((0.0, -0.055, 0.075), (0.0, 0.0, -0.05))
@@ -58,8 +60,13 @@ def gripper_xml() -> str:
             f'rgba="0.6 0.6 0.62 1" contype="0" conaffinity="0" mass="0.005"/>'
             f"</body>"
         )
+    where = (
+        f'mocap="true" pos="{HOME[0]} {HOME[1]} {HOME[2]}"'
+        if mocap
+        else f'pos="{pos}" quat="{quat}"'
+    )
     return (
-        f'<body name="gripper" mocap="true" pos="{HOME[0]} {HOME[1]} {HOME[2]}">'
+        f'<body name="gripper" {where}>'
         f'<site name="grip_site" size="0.004" rgba="1 0 0 0"/>'
         f'<geom type="box" size="0.072 0.014 0.008" pos="0 0 {pz + 0.02}" rgba="0.6 0.6 0.62 1" '
         f'contype="0" conaffinity="0"/>'
@@ -70,7 +77,74 @@ def gripper_xml() -> str:
     )
 
 
-def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
+# The optional 7-DoF arm (Panda-like layout, primitives only): base behind the table, joints
+# yaw / pitch / roll / pitch (elbow) / roll / pitch (wrist) / roll (flange).
+ARM_BASE = (0.0, 0.47, 0.0)
+ARM_SHOULDER = 0.34
+ARM_UPPER = 0.44
+ARM_FORE = 0.44
+ARM_FLANGE = 0.08  # wrist pitch axis -> flange
+ARM_TCP = 0.1  # flange -> TCP (between the pads)
+ARM_JOINTS = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7")
+ARM_RANGES = (
+    (-2.9, 2.9),
+    (-1.8, 1.8),
+    (-2.9, 2.9),
+    (0.0, 3.05),
+    (-2.9, 2.9),
+    (-2.6, 2.6),
+    (-2.9, 2.9),
+)
+ARM_SEED = (0.0, 0.45, 0.0, 1.9, 0.0, 0.8, 0.0)  # elbow up, reaching over the table
+
+
+def arm_xml() -> str:
+    """A 7-DoF arm with the gripper on its flange. Its links are visual (the pads collide); the
+    env sets the joints from damped-least-squares IK every physics step."""
+    grey, white = "0.55 0.56 0.6 1", "0.9 0.9 0.92 1"
+    vis = 'contype="0" conaffinity="0" mass="0.3"'
+    axes = ("0 0 1", "1 0 0", "0 0 1", "1 0 0", "0 0 1", "1 0 0", "0 0 1")
+    offs = (
+        (0, 0, ARM_SHOULDER),
+        (0, 0, 0),
+        (0, 0, 0),
+        (0, 0, ARM_UPPER),
+        (0, 0, 0),
+        (0, 0, ARM_FORE),
+        (0, 0, 0),
+    )
+    links = (
+        f'<geom type="capsule" fromto="0 0 0 0 0 0.001" size="0.055" rgba="{white}" {vis}/>',
+        f'<geom type="sphere" size="0.055" rgba="{grey}" {vis}/>',
+        f'<geom type="capsule" fromto="0 0 0 0 0 {ARM_UPPER}" size="0.045" rgba="{white}" {vis}/>',
+        f'<geom type="sphere" size="0.045" rgba="{grey}" {vis}/>',
+        f'<geom type="capsule" fromto="0 0 0 0 0 {ARM_FORE}" size="0.04" rgba="{white}" {vis}/>',
+        f'<geom type="sphere" size="0.038" rgba="{grey}" {vis}/>',
+        f'<geom type="cylinder" fromto="0 0 0 0 0 {ARM_FLANGE}" size="0.032" rgba="{white}" {vis}/>',
+    )
+    xml = ""
+    for i in range(6, -1, -1):
+        lo, hi = ARM_RANGES[i]
+        inner = (
+            xml
+            if xml
+            else gripper_xml(mocap=False, pos=f"0 0 {ARM_FLANGE + ARM_TCP}", quat="0 1 0 0")
+        )
+        o = offs[i]
+        xml = (
+            f'<body name="link{i + 1}" pos="{o[0]} {o[1]} {o[2]}" gravcomp="1">'
+            f'<joint name="{ARM_JOINTS[i]}" type="hinge" axis="{axes[i]}" range="{lo} {hi}" '
+            f'damping="1" armature="0.05"/>{links[i]}{inner}</body>'
+        )
+    bx, by, bz = ARM_BASE
+    return (
+        f'<body name="arm_base" pos="{bx} {by} {bz}">'
+        f'<geom type="cylinder" size="0.08 0.12" pos="0 0 -0.12" rgba="{grey}" contype="0" '
+        f'conaffinity="0"/>{xml}</body>'
+    )
+
+
+def scene_xml(spec: TaskSpec, offscreen: int = 256, robot: str = "gripper") -> str:
     """The MJCF of ``spec``'s scene. Fixtures sit at the origin; the env moves them per layout."""
     bodies: list[str] = []
     for f in spec.fixtures:
@@ -85,15 +159,6 @@ def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
             movables.append(name)
         else:
             bodies.append(plate_body_xml(name, kind))
-    graspable = list(movables)
-    if "cabinet" in spec.fixtures:
-        graspable.append("cabinet_drawer")
-    if "stove" in spec.fixtures:
-        graspable.append("stove_knob")
-    welds = "".join(
-        f'<weld name="grasp_{b}" body1="gripper" body2="{b}" active="false" solref="0.01 1"/>'
-        for b in graspable
-    )
     excludes = ['<exclude body1="finger_left" body2="finger_right"/>']
     if "cabinet" in spec.fixtures:
         excludes.append('<exclude body1="cabinet" body2="cabinet_drawer"/>')
@@ -123,10 +188,9 @@ def scene_xml(spec: TaskSpec, offscreen: int = 256) -> str:
   {legs}
   <camera name="agentview" pos="{AGENTVIEW_POS[0]} {AGENTVIEW_POS[1]} {AGENTVIEW_POS[2]}" xyaxes="{av}" fovy="45"/>
   {"".join(bodies)}
-  {gripper_xml()}
+  {gripper_xml() if robot == "gripper" else arm_xml()}
 </worldbody>
 <contact>{"".join(excludes)}</contact>
-<equality>{welds}</equality>
 <actuator>
   <position name="finger_left" joint="finger_left_slide" kp="1000" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
   <position name="finger_right" joint="finger_right_slide" kp="1000" ctrlrange="0 {FINGER_OPEN}" forcerange="-20 20"/>
