@@ -72,6 +72,7 @@ class ScriptedExpert:
         self._still = 0
         self._last = np.zeros(3)
         self._waited = 0
+        self._replans = 0
 
     def reset(self) -> None:
         """Forget the plan (the next call re-plans)."""
@@ -91,10 +92,17 @@ class ScriptedExpert:
                 return self._action(
                     Waypoint(env._target_pos.copy(), float(env._target_rpy[2]), env._grip)
                 )
-            self._waited = 0
+            self._waited, self._replans = 0, 0
             self._plan = plan(env)
             self._serial, self._i, self._t, self._still = env._task_serial, 0, 0, 0
             self._last = env.tcp_pos()
+        if self._i >= len(self._plan) and self._replans < 3 and not env.success() and _settled(env):
+            # closed loop: a plan that ran out without success is re-planned from the new state
+            self._replans += 1
+            try:
+                self._plan, self._i, self._t, self._still = plan(env), 0, 0, 0
+            except EnvError:  # nothing sensible left to try (e.g. the block fell off the table)
+                pass
         tcp = env.tcp_pos()
         while self._i < len(self._plan) and self._reached(self._plan[self._i], tcp):
             self._i, self._t, self._still = self._i + 1, 0, 0
@@ -316,7 +324,7 @@ class _Planner:
         pos = pos if at is None else np.asarray(at, dtype=np.float64)
         yaw = grasp_yaw(byaw, math.pi / 2 if axis == 0 else 0.0)  # fingers' 4 cm across the push
         skew = _wrap(yaw - (math.pi / 2 if axis == 0 else 0.0))
-        runup = 0.03
+        runup = 0.03 if flick else 0.012  # short run-up: the palm stays clear of the door
         reach = (S.BLOCK_HALF[b][0] + 0.01) / math.cos(skew) + runup
         start = pos.copy()
         start[axis] -= math.copysign(reach, dist)
@@ -518,10 +526,9 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
             pl.pull_drawer(env.joint("base__drawer"), S.DRAWER_OPEN + 0.02)
         pos, byaw = pl.block(b)
         lim = 0.15
-        if abs(pos[0]) > lim:
+        if abs(pos[0]) > lim:  # first slide it sideways over the drawer; re-plan from there
             pl.push(b, 0, math.copysign(abs(pos[0]) - 0.08, -pos[0]))
-            pos = pos.copy()
-            pos[0] = math.copysign(0.08, pos[0])
+            return pl.wps
         # slide it off the front edge: its centre ends 6 cm past the edge, over the open drawer
         pl.push(b, 1, -(pos[1] - S.TABLE_Y[0] + 0.06), at=pos)
     else:
