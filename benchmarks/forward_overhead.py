@@ -10,6 +10,14 @@ Prints ``samoe_over_dense`` / ``reference_over_dense`` ratios; last line ``name:
 
 from __future__ import annotations
 
+import os
+import sys
+
+# benchmarks/tokenizers.py would shadow the `tokenizers` package for scripts run from this folder
+sys.path[:] = [
+    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
+]
+
 import argparse
 import statistics
 import time
@@ -90,9 +98,11 @@ def main() -> None:
     T = args.seq
     ids = torch.randint(0, 1024, (1, T))
     route = ellsa_route(T)
-    print(f"config: hidden 512, 8 layers, 8 heads / 4 KV, mlp 1408, T={T}, batch 1, fp32, "
-          f"threads={args.threads}; route: {int((route == 0).sum())} speech / "
-          f"{int((route == 1).sum())} action tokens")
+    print(
+        f"config: hidden 512, 8 layers, 8 heads / 4 KV, mlp 1408, T={T}, batch 1, fp32, "
+        f"threads={args.threads}; route: {int((route == 0).sum())} speech / "
+        f"{int((route == 1).sum())} action tokens"
+    )
 
     runs = {
         "samoe": lambda: model(ids, route, return_logits=False).hidden_states,
@@ -114,6 +124,7 @@ def main() -> None:
         def run():
             outs = fn()
             sum(o.float().pow(2).mean() for o in outs).backward()
+
         return run
 
     for fn in runs.values():

@@ -1,0 +1,82 @@
+"""Tiny but real parts for duplex sessions: tiny Llama experts, the embedded text tokenizer, the
+tiny streaming Mamba speech front end, a (random-init) VQ-VAE and FAST fitted on smooth chunks."""
+
+import numpy as np
+import pytest
+import torch
+from transformers import LlamaConfig
+
+from sa_moe.experts.speech import build_speech_expert
+from sa_moe.model import Expert, SAMoE
+from sa_moe.plugins.action import FastActionTokenizer, FastVocabMapping, QuantileNormalizer
+from sa_moe.plugins.speech.mamba import build_mamba_encoder
+from sa_moe.plugins.text.tokenizer import TextTokenizer
+from sa_moe.plugins.vision.base import ImageVocabMapping
+from sa_moe.plugins.vision.vqvae import VQImageTokenizer, VQVAEConfig
+from sa_moe.runtime import DuplexParts
+from sa_moe.sequence import layout_1s
+
+GEOM = dict(num_hidden_layers=2, num_attention_heads=4, num_key_value_heads=2, head_dim=16)
+
+
+def smooth_chunks(n=300, T=10, D=7, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, T)[None, :, None]
+    a = rng.uniform(-0.8, 0.8, (n, 1, D)) * np.cos(np.pi * t * rng.uniform(0.2, 1.0, (n, 1, D)))
+    a[..., -1] = np.where(rng.random((n, 1)) > 0.5, 1.0, -1.0)
+    return a
+
+
+@pytest.fixture(scope="session")
+def fast_tok():
+    chunks = smooth_chunks()
+    norm = QuantileNormalizer.fit(chunks.reshape(-1, 7))
+    return FastActionTokenizer.fit(
+        norm.normalize(chunks), scale=10, vocab_size=256, normalizer=norm
+    )
+
+
+def make_parts(fast_tok, *, mode="default", history=True, seed=0, image=True):
+    torch.manual_seed(seed)
+    text = TextTokenizer.default()
+    speech_llm = Expert.from_config(
+        "speech",
+        LlamaConfig(
+            vocab_size=text.vocab_size,
+            hidden_size=64,
+            intermediate_size=128,
+            rope_theta=5e5,
+            **GEOM,
+        ),
+        seed=seed,
+    )
+    action_llm = Expert.from_config(
+        "action",
+        LlamaConfig(vocab_size=1400, hidden_size=96, intermediate_size=160, rope_theta=1e6, **GEOM),
+        seed=seed + 1,
+    )
+    layout = layout_1s(mode=mode)
+    if not history:
+        from dataclasses import replace
+
+        layout = replace(layout, segments=tuple(replace(s, history=None) for s in layout.segments))
+    ids = layout.attach({"speech": speech_llm, "action": action_llm})
+    model = SAMoE([speech_llm, action_llm]).eval()
+    speech = build_speech_expert(build_mamba_encoder("tiny"), hidden_size=64).eval()
+    vq = VQImageTokenizer.from_config(VQVAEConfig(codebook_size=256)) if image else None
+    return DuplexParts(
+        model=model,
+        layout=layout,
+        token_ids=ids,
+        speech=speech,
+        text_tokenizer=text,
+        image_tokenizer=vq,
+        image_map=ImageVocabMapping(0, 256, 1400) if image else None,
+        action_tokenizer=fast_tok,
+        action_map=FastVocabMapping.last_k(1400, fast_tok.vocab_size),
+    )
+
+
+@pytest.fixture
+def parts(fast_tok):
+    return make_parts(fast_tok)
