@@ -344,3 +344,57 @@ def test_context_grounded_questions_follow_the_episode():
     assert "where is the ramekin now?" in qs
     env.close()
     sp.close()
+
+
+# ----------------------------------------------------------------------------- the 7-DoF arm
+
+
+def test_arm_ik_tracks_the_libero_delta_convention():
+    env = TabletopEnv(suite="goal", task=0, image_size=None, robot="arm")
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs["robot0_eef_pos"], [0.0, 0.02, 0.25], atol=1e-4)
+    np.testing.assert_allclose(obs["robot0_eef_quat"], [0, 0, 0, 1], atol=1e-4)
+    q = obs["robot0_joint_pos"]
+    assert q.shape == (7,)
+    lo, hi = env._arm_range[:, 0], env._arm_range[:, 1]
+    assert np.all(q >= lo) and np.all(q <= hi)
+    p0 = obs["robot0_eef_pos"]
+    obs, *_ = env.step([1, 0, -0.5, 0, 0, 0, -1])
+    np.testing.assert_allclose(obs["robot0_eef_pos"] - p0, [0.05, 0, -0.025], atol=2e-4)
+    obs, *_ = env.step([0, 0, 0, 0, 0, 1, -1])
+    x, y, z, w = obs["robot0_eef_quat"]
+    assert abs(2 * math.atan2(z, w) - 0.5) < 2e-3
+    assert not np.allclose(obs["robot0_joint_pos"], q)
+    with pytest.raises(EnvError, match="unknown robot 'ur5'.*gripper, arm"):
+        TabletopEnv(suite="goal", task=0, image_size=None, robot="ur5")
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("suite", "task"), [("spatial", 4), ("object", 2), ("goal", 4), ("long", 0), ("long", 7)]
+)
+def test_scripted_expert_with_the_arm(suite, task):
+    env = TabletopEnv(suite=suite, task=task, image_size=None, robot="arm")
+    for seed in (0, 1):
+        ep = env.record(seed=seed)
+        assert ep.success, (suite, task, seed, ep.info["final_facts"])
+    env.close()
+
+
+def test_arm_is_rendered_in_the_front_view():
+    a = TabletopEnv(suite="goal", task=0, image_size=48)
+    b = TabletopEnv(suite="goal", task=0, image_size=48, robot="arm")
+    ia = a.reset(seed=0)[0]["agentview_image"].astype(int)
+    ib = b.reset(seed=0)[0]["agentview_image"].astype(int)
+    assert np.abs(ia - ib).mean() > 1.0  # the arm (pedestal, wrist) is in view
+    a.close()
+    b.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
+def test_scripted_expert_full_sweep_with_the_arm(suite, task):
+    env = TabletopEnv(suite=suite, task=task, image_size=None, robot="arm")
+    wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
+    env.close()
+    assert wins >= 45, f"arm {suite}/{task}: {wins}/50"

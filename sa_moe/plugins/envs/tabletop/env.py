@@ -338,6 +338,7 @@ class TabletopEnv:
             d.qpos[self._arm_q] = self._home_q
             d.qvel[self._arm_v] = 0.0
             mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
         self._update_visuals()
         self.steps = 0
         self._success = self.goal.holds(self)
@@ -394,6 +395,7 @@ class TabletopEnv:
             d.qpos[self._arm_q] = qa1
             d.qvel[self._arm_v] = 0.0
             mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)  # the wrist camera moved with the arm
         if a[6] > 0 and self.held is None:
             self._try_grasp()
         self._update_visuals()
