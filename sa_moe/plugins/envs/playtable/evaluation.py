@@ -43,8 +43,9 @@ def evaluate_chains(
 ) -> ChainResult:
     """Run ``n_chains`` CALVIN chains. ``policy_factory(env)`` returns a policy ``obs -> action``;
     it may read ``env.instruction``; its ``reset()`` (if any) is called before each subtask, as
-    CALVIN resets the model. Pass ``env`` to reuse one, else one is built from ``cameras`` and
-    ``env_kwargs`` and closed at the end."""
+    CALVIN resets the model. Pass ``env`` to reuse one (a ``PlayTableEnv``, or the real CALVIN
+    through ``calvin_adapter.CalvinEnv``), else one is built from ``cameras`` and ``env_kwargs``
+    and closed at the end."""
     if n_chains < 1:
         raise ValueError(f"evaluate_chains: n_chains must be >= 1, got {n_chains}")
     own = env is None
