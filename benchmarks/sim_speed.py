@@ -41,14 +41,18 @@ def tabletop(args: argparse.Namespace) -> None:
     from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
 
     rows = []
-    for label, size in (("state only", None), ("2 cameras @128", 128)):
-        sps = steps_per_second(
-            lambda size=size: TabletopEnv(suite="goal", task=4, image_size=size), args.steps
-        )
-        rows.append((label, sps))
+    for robot in ("gripper", "arm"):
+        for label, size in (("state only", None), ("2 cameras @128", 128)):
+            sps = steps_per_second(
+                lambda size=size, robot=robot: TabletopEnv(
+                    suite="goal", task=4, image_size=size, robot=robot
+                ),
+                args.steps,
+            )
+            rows.append((f"{robot}, {label}", sps))
     print("tabletop (MuJoCo)  random actions, suite goal task 4")
     for label, sps in rows:
-        print(f"  {label:<16} {sps:8.0f} steps/s")
+        print(f"  {label:<24} {sps:8.0f} steps/s")
     print(
         f"  rendering cost ratio: {rows[0][1] / rows[1][1]:.2f}x  (target >= 200 rendered steps/s)"
     )
