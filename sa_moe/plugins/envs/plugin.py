@@ -9,7 +9,7 @@ from sa_moe.registry import hookimpl
 @hookimpl
 def sa_moe_register_envs(register) -> None:
     """``tabletop`` (LIBERO-like, MuJoCo), ``playtable`` (CALVIN-like, PyBullet) and the optional
-    ``libero`` adapter (the real benchmark, when installed)."""
+    ``libero`` / ``calvin`` adapters (the real benchmarks, when installed)."""
     register(
         "tabletop",
         "sa_moe.plugins.envs.tabletop:TabletopEnv",
@@ -24,4 +24,9 @@ def sa_moe_register_envs(register) -> None:
         "libero",
         "sa_moe.plugins.envs.libero_adapter:LiberoEnv",
         description="the real LIBERO (optional extra, OpenVLA evaluation protocol)",
+    )
+    register(
+        "calvin",
+        "sa_moe.plugins.envs.calvin_adapter:CalvinEnv",
+        description="the real CALVIN calvin_env (optional extra, CALVIN's oracle and chains)",
     )
