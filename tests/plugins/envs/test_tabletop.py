@@ -291,11 +291,15 @@ def test_predicates_on_hand_placed_states():
 # ----------------------------------------------------------------------------- registry
 
 
-def test_registered_as_env_plugin():
+def test_registered_as_env_plugin_and_made_by_name():
+    from sa_moe.plugins.envs import make
     from sa_moe.registry import available, lookup
 
     assert "tabletop" in available("env")
     assert lookup("env", "tabletop") is TabletopEnv
+    env = make("tabletop", suite="object", task=2, image_size=None)
+    assert isinstance(env, TabletopEnv) and env.instruction.startswith("pick up the salad")
+    env.close()
 
 
 # ----------------------------------------------------------------------------- slow sweep
