@@ -4,6 +4,7 @@
     sa-moe describe experiment=ellsa [size=tiny]   build the model; print experts and routing
     sa-moe describe -m experiment=ellsa,ellsa_sva  Hydra multirun (any launcher, e.g. submitit)
     sa-moe config experiment=ellsa_sva             print the composed config (YAML)
+    sa-moe run experiment=ellsa env=tabletop       a duplex session against a simulator
 
 Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
 ``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry.
@@ -177,9 +178,17 @@ def show_config(cfg: DictConfig) -> None:
     print(OmegaConf.to_yaml(cfg))
 
 
+def run(cfg: DictConfig) -> None:
+    """``sa-moe run experiment=ellsa env=tabletop``: a duplex session against a simulator."""
+    from sa_moe.runtime.app import run_command
+
+    run_command(cfg, _console())
+
+
 COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "describe": describe,
     "config": show_config,
+    "run": run,
 }
 
 # Hydra settings for commands that only print: no output dirs or log files for a single run.

@@ -78,7 +78,16 @@ class DuplexParts:
 
 
 def parts_from_system(system: Any) -> DuplexParts:
-    """Collect ``DuplexParts`` from what ``sa_moe.build.build`` returned."""
+    """Collect ``DuplexParts`` from what ``sa_moe.build.build`` returned.
+
+    The id mappings come from the config's ``vocab`` node: ``image_offset`` (expert id of
+    codebook id 0; null = find Emu3's visual tokens in the vision expert's tokenizer) and
+    ``fast_last_id`` (FAST id f -> ``fast_last_id - f``; null = the action expert's pad id - 1,
+    as ELLSA does).
+    """
+    from sa_moe.plugins.action import FastVocabMapping
+    from sa_moe.plugins.vision.base import ImageVocabMapping
+
     missing = [k for k in ("model", "layout", "special_token_ids") if getattr(system, k) is None]
     if missing:
         raise RuntimeSetupError(
@@ -95,16 +104,46 @@ def parts_from_system(system: Any) -> DuplexParts:
     text = tok.get("text")
     if text is None:
         raise RuntimeSetupError("the experiment has no text tokenizer (tokenizers.text)")
-    image = tok.get("image")
-    fast = tok.get("action")
+    vocab = dict(system.cfg.get("vocab") or {})
+    layout = system.layout
+    image, image_map = tok.get("image"), None
+    img_seg = next((s for s in layout.segments if s.modality == "image"), None)
+    if image is not None and img_seg is not None:
+        expert = system.experts[img_seg.expert]
+        offset = vocab.get("image_offset")
+        if offset is None:
+            if expert.tokenizer is None:
+                raise RuntimeSetupError(
+                    "vocab.image_offset is null but the vision expert has no tokenizer to find "
+                    "Emu3's visual tokens in; set vocab.image_offset"
+                )
+            image_map = ImageVocabMapping.from_emu3_vocab(expert.tokenizer.get_vocab())
+        else:
+            image_map = ImageVocabMapping(int(offset), image.codebook_size, expert.vocab_size)
+    fast, fast_map = tok.get("action"), None
+    act_seg = next((s for s in layout.segments if s.modality == "action"), None)
+    if fast is not None and act_seg is not None:
+        expert = system.experts[act_seg.expert]
+        last = vocab.get("fast_last_id")
+        if last is None:
+            pad = expert.config.pad_token_id
+            if pad is None:
+                raise RuntimeSetupError(
+                    f"vocab.fast_last_id is null and expert {expert.name!r} has no pad_token_id; "
+                    "set vocab.fast_last_id (FAST id f goes to fast_last_id - f)"
+                )
+            last = int(pad) - 1
+        fast_map = FastVocabMapping.last_id_minus(
+            int(last), fast.vocab_size, expert_vocab_size=expert.vocab_size
+        )
     return DuplexParts(
         model=system.model,
-        layout=system.layout,
+        layout=layout,
         token_ids=system.special_token_ids,
         speech=speech,
         text_tokenizer=text,
-        image_tokenizer=getattr(image, "tokenizer", image),
-        image_map=getattr(image, "mapping", None),
-        action_tokenizer=getattr(fast, "tokenizer", fast),
-        action_map=getattr(fast, "mapping", None),
+        image_tokenizer=image if image_map is not None else None,
+        image_map=image_map,
+        action_tokenizer=fast if fast_map is not None else None,
+        action_map=fast_map,
     )

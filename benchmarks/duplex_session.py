@@ -1,0 +1,95 @@
+"""Duplex session latency: 60 blocks of the tiny 2-expert `ellsa` against `tabletop` (64 px).
+
+Runs the same spoken script (instruction at 0.2 s, a question at 20 s, a barge-in at 40 s) with
+the incremental backend (unified KV cache + history windows, streaming encoder) and the
+re-prefill backend (whole context and utterance re-encoded every block, the authors' way), then
+prints per-stage latency, p50/p90 per block for each, and last ``realtime_factor_p90``.
+
+    python benchmarks/duplex_session.py [--blocks 60] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# benchmarks/tokenizers.py would shadow the `tokenizers` package for scripts run from this folder
+sys.path[:] = [
+    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
+]
+
+import argparse
+
+import numpy as np
+import torch
+
+from sa_moe.build import build
+from sa_moe.conf import compose
+from sa_moe.plugins.speech.tts import EspeakSynthesizer
+from sa_moe.runtime import STAGES, DuplexSession, parts_from_system
+from sa_moe.runtime.loop import Utterance, run_episode
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--blocks", type=int, default=60)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = compose(
+        [
+            "experiment=ellsa",
+            "size=tiny",
+            "env=tabletop",
+            "env.image_size=64",
+            "env.max_steps=100000",
+        ]
+    )
+    system = build(cfg)
+    parts = parts_from_system(system)
+    synth = EspeakSynthesizer()
+    env = system.env
+    script = [
+        Utterance(0.2, env.instruction, "instruction"),
+        Utterance(20.0, "What are you holding?", "query"),
+        Utterance(40.0, "Hold it right there.", "interrupt"),
+    ]
+    reports = {}
+    for backend in ("incremental", "reprefill"):
+        session = DuplexSession(parts, backend=backend, max_action_tokens=32)
+        rec, _ = run_episode(
+            session,
+            env,
+            script,
+            synthesize=lambda t, s: synth.synthesize(t, seed=s),
+            seconds=args.blocks * parts.layout.block_seconds,
+            steps_per_action=2,
+            progress=False,
+        )
+        lat = np.array([[b.latency_ms[s] for s in STAGES] for b in rec.blocks])
+        reports[backend] = (rec, lat)
+        total = lat.sum(1)
+        print(
+            f"{backend:12s} blocks {len(rec.blocks)}  per block ms: p50 {np.percentile(total, 50):7.1f}"
+            f"  p90 {np.percentile(total, 90):7.1f}  at block 10 {total[9]:7.1f}  at block {len(total)} "
+            f"{total[-1]:7.1f}  malformed {rec.malformed_blocks}"
+        )
+        print(
+            "             mean ms by stage: "
+            + "  ".join(f"{s} {v:6.1f}" for s, v in zip(STAGES, lat.mean(0), strict=True))
+        )
+    env.close()
+    inc, rep = reports["incremental"][1].sum(1), reports["reprefill"][1].sum(1)
+    print(f"reprefill_over_incremental_p90: {np.percentile(rep, 90) / np.percentile(inc, 90):.2f}")
+    print(f"reprefill_over_incremental_last_block: {rep[-1] / inc[-1]:.2f}")
+    print(
+        "reference: paper-size ELLSA on an A100: 854 ms per 1 s block (speech-to-speech), "
+        "786 ms (speech-to-action); not measurable on these CPUs"
+    )
+    rtf = reports["incremental"][0].latency
+    print(f"realtime_factor_p50: {rtf['realtime_factor_p50']:.3f}")
+    print(f"realtime_factor_p90: {rtf['realtime_factor_p90']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

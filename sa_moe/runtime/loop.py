@@ -1,0 +1,276 @@
+"""The environment loop: a duplex session against a simulator, driven by a spoken script.
+
+A spoken instruction (synthesized speech) starts the episode; optional queries or interruptions
+are spoken at given seconds; the actions the model emits are executed at the simulator's rate
+(10 actions per 1 s block); the loop ends at success, the step limit or the end of the script.
+It writes an episode record (JSON), a timeline picture (PNG) and the front-camera video (GIF).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .latency import LatencyReport
+from .session import BlockInput, DuplexSession
+
+SAMPLE_RATE = 16000
+#: LIBERO/CALVIN observation keys -> the layout's image segments
+CAMERA_SEGMENTS = {
+    "agentview_image": "image_front",
+    "robot0_eye_in_hand_image": "image_wrist",
+    "rgb_static": "image_front",
+    "rgb_gripper": "image_wrist",
+}
+
+
+@dataclass
+class Utterance:
+    """Something the user says at ``at`` seconds (``kind``: instruction, query or interrupt)."""
+
+    at: float
+    text: str
+    kind: str = "query"
+
+
+@dataclass
+class BlockRecord:
+    """What was heard, said and done in one block."""
+
+    block: int
+    t: float
+    heard: list[str]
+    said: str
+    silence: bool
+    acting: bool
+    cancelled: bool
+    env_steps: int
+    success: bool
+    problems: list[str]
+    latency_ms: dict[str, float]
+    realtime_factor: float
+
+
+@dataclass
+class EpisodeRecord:
+    """A whole run: the script, per-block records, the outcome and latency statistics."""
+
+    env: str
+    task: str
+    instruction: str
+    script: list[Utterance]
+    blocks: list[BlockRecord] = field(default_factory=list)
+    success: bool = False
+    env_steps: int = 0
+    ended_by: str = ""
+    latency: dict[str, Any] = field(default_factory=dict)
+    malformed_blocks: int = 0
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+
+def place_speech(
+    script: Sequence[Utterance],
+    synthesize: Callable[[str, int], np.ndarray],
+    seconds: float,
+    seed: int = 0,
+) -> tuple[np.ndarray, list[tuple[float, float, str]]]:
+    """The user's audio channel [seconds * 16 kHz] with each utterance at its time, and the
+    (start, end, text) spans. Later utterances cut earlier ones short (a barge-in does)."""
+    n = int(round(seconds * SAMPLE_RATE))
+    audio = np.zeros(n, dtype=np.float32)
+    spans = []
+    for i, u in enumerate(sorted(script, key=lambda u: u.at)):
+        wav = np.asarray(synthesize(u.text, seed + i), dtype=np.float32)
+        start = int(round(u.at * SAMPLE_RATE))
+        if start >= n:
+            continue
+        seg = wav[: n - start]
+        audio[start : start + len(seg)] = seg
+        spans.append((u.at, u.at + len(seg) / SAMPLE_RATE, u.text))
+    return audio, spans
+
+
+def run_episode(
+    session: DuplexSession,
+    env: Any,
+    script: Sequence[Utterance],
+    *,
+    synthesize: Callable[[str, int], np.ndarray],
+    seconds: float = 20.0,
+    seed: int = 0,
+    steps_per_action: int = 1,
+    pace: bool = False,
+    progress: bool = True,
+    on_block: Callable[[int, Any, dict], None] | None = None,
+) -> tuple[EpisodeRecord, list[np.ndarray]]:
+    """Run one episode; returns the record and the front-camera frames (one per block).
+
+    steps_per_action: simulator steps each model action is held for (tabletop at 20 Hz with 10
+    actions per second: 2). pace: sleep so that each block takes at least its duration.
+    """
+    block_s = session.layout.block_seconds
+    n_blocks = int(np.ceil(seconds / block_s))
+    audio, spans = place_speech(script, synthesize, n_blocks * block_s, seed)
+    block_n = int(round(block_s * SAMPLE_RATE))
+    obs, _ = env.reset(seed=seed)
+    instruction = next((u.text for u in script if u.kind == "instruction"), "")
+    rec = EpisodeRecord(
+        env=getattr(env, "name", type(env).__name__),
+        task=str(getattr(env, "task_name", "")),
+        instruction=instruction,
+        script=list(script),
+    )
+    frames_out: list[np.ndarray] = []
+    gripper = -1.0
+    outputs = []
+    bar = _progress(progress, n_blocks)
+    session.reset(1)
+    try:
+        for k in range(n_blocks):
+            t0 = time.perf_counter()
+            chunk = audio[k * block_n : (k + 1) * block_n]
+            frames = {seg: obs[key] for key, seg in CAMERA_SEGMENTS.items() if key in obs}
+            out = session.step(BlockInput(chunk, frames))
+            outputs.append(out)
+            item = out.items[0]
+            steps = 0
+            success = False
+            actions = item.actions
+            if actions is None:  # hold: no motion, gripper as it was
+                actions = np.zeros((session.action_seg.budget if session.action_seg else 10, 7))
+                actions[:, -1] = gripper
+            for a in actions:
+                gripper = float(a[-1])
+                for _ in range(steps_per_action):
+                    obs, _, terminated, truncated, info = env.step(a)
+                    steps += 1
+                    success = success or bool(info.get("success"))
+                    if terminated or truncated:
+                        break
+                if success or terminated or truncated:
+                    break
+            rec.env_steps += steps
+            if "agentview_image" in obs or "rgb_static" in obs:
+                frames_out.append(np.asarray(obs.get("agentview_image", obs.get("rgb_static"))))
+            t = k * block_s
+            heard = [txt for (s, e, txt) in spans if s < t + block_s and e > t]
+            rec.blocks.append(
+                BlockRecord(
+                    block=k,
+                    t=t,
+                    heard=heard,
+                    said=item.text,
+                    silence=item.silence,
+                    acting=item.acting,
+                    cancelled=item.cancelled,
+                    env_steps=steps,
+                    success=success,
+                    problems=item.problems,
+                    latency_ms={s: v * 1e3 for s, v in out.timings.items()},
+                    realtime_factor=out.realtime_factor,
+                )
+            )
+            rec.malformed_blocks += bool(item.problems)
+            if on_block is not None:
+                on_block(k, out, obs)
+            if bar is not None:
+                bar[0].update(
+                    bar[1], advance=1, description=f"block {k} rtf {out.realtime_factor:.2f}"
+                )
+            if success:
+                rec.success, rec.ended_by = True, "success"
+                break
+            if terminated or truncated:
+                rec.ended_by = "step_limit" if truncated else "terminated"
+                break
+            if pace:
+                time.sleep(max(0.0, block_s - (time.perf_counter() - t0)))
+        else:
+            rec.ended_by = "end_of_script"
+    finally:
+        if bar is not None:
+            bar[0].stop()
+    rec.latency = LatencyReport.from_outputs(outputs).summary()
+    return rec, frames_out
+
+
+def _progress(enabled: bool, total: int):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()
+    )
+    prog.start()
+    return prog, prog.add_task("duplex session", total=total)
+
+
+def write_outputs(
+    rec: EpisodeRecord, frames: list[np.ndarray], out_dir: str | Path
+) -> dict[str, Path]:
+    """episode.json, timeline.png and front.gif in ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"record": out / "episode.json", "timeline": out / "timeline.png"}
+    paths["record"].write_text(rec.to_json())
+    plot_timeline(rec, paths["timeline"])
+    if frames:
+        import imageio.v3 as iio
+
+        paths["video"] = out / "front.gif"
+        iio.imwrite(paths["video"], np.stack(frames), duration=200, loop=0)
+    return paths
+
+
+def plot_timeline(rec: EpisodeRecord, path: str | Path) -> None:
+    """Per block: speech in, text out, action on/off, latency bar (with the real-time line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(rec.blocks)
+    x = np.arange(n)
+    fig, axes = plt.subplots(
+        4,
+        1,
+        figsize=(max(8, n * 0.35), 6),
+        sharex=True,
+        gridspec_kw={"height_ratios": [1, 1, 1, 2]},
+    )
+    rows = [
+        ("speech in", [bool(b.heard) for b in rec.blocks], "tab:blue"),
+        ("text out", [not b.silence for b in rec.blocks], "tab:green"),
+        ("acting", [b.acting for b in rec.blocks], "tab:orange"),
+    ]
+    for ax, (name, on, color) in zip(axes, rows, strict=False):
+        ax.bar(x, np.asarray(on, float), width=0.9, color=color)
+        ax.set_yticks([])
+        ax.set_ylabel(name, rotation=0, ha="right", va="center")
+    for b in rec.blocks:
+        if b.cancelled:
+            axes[2].bar(b.block, 1.0, width=0.9, color="tab:red")
+    lat = np.array([sum(b.latency_ms.values()) for b in rec.blocks])
+    axes[3].bar(
+        x,
+        lat,
+        width=0.9,
+        color=["tab:red" if b.realtime_factor > 1 else "tab:gray" for b in rec.blocks],
+    )
+    block_ms = (rec.blocks[1].t - rec.blocks[0].t) * 1e3 if n > 1 else 1000.0
+    axes[3].axhline(block_ms, color="k", linestyle="--", linewidth=1)
+    axes[3].set_ylabel("ms / block")
+    axes[3].set_xlabel("block")
+    fig.suptitle(f"{rec.task}: {rec.instruction!r} - {rec.ended_by}, success={rec.success}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
