@@ -362,10 +362,12 @@ class PlayTableEnv:
             raise EnvError(f"{ENV}: unknown camera {camera!r}; choose from {CAMERAS}")
         size = self.sizes[camera]
         if camera == "rgb_static":
+            # in front of and above the table, the whole desk in view (CALVIN's static camera
+            # looks from the front-right; ours from the front, centred)
             view = p.computeViewMatrix(
-                (0.0, -1.0, 0.72), (0.0, 0.08, -0.02), (0, 0, 1), physicsClientId=self._client
+                (0.0, -0.85, 0.75), (0.0, 0.02, -0.05), (0, 0, 1), physicsClientId=self._client
             )
-            proj = p.computeProjectionMatrixFOV(48, 1.0, 0.05, 5.0, physicsClientId=self._client)
+            proj = p.computeProjectionMatrixFOV(50, 1.0, 0.05, 5.0, physicsClientId=self._client)
         else:
             rot = np.asarray(p.getMatrixFromQuaternion(self.tcp_orn().tolist())).reshape(3, 3)
             eye = self.tcp_pos() + rot @ np.array([0.035, 0.0, -0.075])

@@ -221,6 +221,26 @@ class _Planner:
             raise EnvError("playtable expert: no free spot on the table to put a block down")
         return min(spots, key=lambda xy: float(np.linalg.norm(xy - near[:2])))
 
+    def near_spot(self, b: str, at: np.ndarray) -> np.ndarray:
+        """The table spot nearest ``at`` at least 7.8 cm from the other blocks (two blocks turned
+        45 degrees touch at 7.4 cm)."""
+        others = [self.block(o)[0][:2] for o in S.BLOCKS if o != b]
+        best = None
+        for r in (0.0, 0.078, 0.082, 0.09, 0.11):
+            for k in range(16):
+                a = 2 * math.pi * k / 16
+                xy = np.asarray(at[:2]) + r * np.array([math.cos(a), math.sin(a)])
+                inside = (
+                    S.BLOCK_AREA_X[0] - 0.05 <= xy[0] <= S.BLOCK_AREA_X[1] + 0.05
+                    and S.BLOCK_AREA_Y[0] - 0.04 <= xy[1] <= S.BLOCK_AREA_Y[1] + 0.02
+                )
+                if inside and all(np.linalg.norm(xy - o) >= 0.078 for o in others):
+                    best = xy
+                    break
+            if best is not None:
+                return best
+        return self.free_table_spot(b, np.asarray(at))
+
     # --- primitives
     def prelude(self, keep: str | None) -> None:
         """Leave the previous subtask's pose; put down a held block unless it is ``keep``-able."""
@@ -392,10 +412,25 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
     if task is None:
         raise EnvError("playtable expert: no task set; call env.reset() or env.set_task(name)")
     pl = _Planner(env)
-    needs_held = task in ("place_in_slider", "place_in_drawer", "stack_block")
-    pl.prelude("held" if needs_held else None)
     parts = task.split("_")
-    if task.startswith("rotate_"):
+    held = pl.held()
+    # a rotation may start with its block still in the fingers (e.g. right after unstacking it)
+    in_hand = task.startswith("rotate_") and held == parts[1]
+    needs_held = task in ("place_in_slider", "place_in_drawer", "stack_block") or in_hand
+    pl.prelude("held" if needs_held else None)
+    if in_hand:
+        b, side = parts[1], parts[3]
+        turn = math.pi / 2 if side == "left" else -math.pi / 2
+        pl.go(*pl.pos, yaw=_wrap(pl.yaw + turn), tol=0.004, budget=80)
+        # set it down close by (CALVIN's oracle allows 10 cm of travel for a rotation)
+        spot = pl.near_spot(b, pl.block(b)[0])
+        dz = pl.block(b)[0][2] - env.tcp_pos()[2]
+        hz = S.BLOCK_HALF[b][2]
+        pl.go(spot[0], spot[1], pl.pos[2])
+        pl.go(spot[0], spot[1], hz - dz + 0.006, tol=0.003, speed=0.4)
+        pl.gripper(OPEN, wait=10)
+        pl.up()
+    elif task.startswith("rotate_"):
         b, side = parts[1], parts[3]
         pos, _ = pl.block(b)
         pl.pick(b, 0.02)
