@@ -402,3 +402,42 @@ def test_scripted_expert_full_sweep_with_the_arm(suite, task):
     wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
     env.close()
     assert wins >= 45, f"arm {suite}/{task}: {wins}/50"
+
+
+# ----------------------------------------------------------------------------- headless GL
+
+
+def _run(code: str, **env_over: str | None):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    env.update({k: v for k, v in env_over.items() if v is not None})
+    return subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_renders_headless_even_if_mujoco_was_imported_first():
+    # mujoco imported before MUJOCO_GL is set picks GLFW (needs a display); we switch to EGL
+    r = _run(
+        "import mujoco\n"
+        "from sa_moe.plugins.envs.tabletop import TabletopEnv\n"
+        "e = TabletopEnv(suite='goal', task=0, image_size=32)\n"
+        "o, _ = e.reset(seed=0)\n"
+        "print(o['agentview_image'].shape, o['agentview_image'].std() > 10)\n"
+        "e.close()\n"
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "(32, 32, 3) True" in r.stdout
+
+
+def test_missing_osmesa_is_a_clear_error():
+    import ctypes.util
+
+    if ctypes.util.find_library("OSMesa"):
+        pytest.skip("OSMesa is installed here")
+    r = _run("from sa_moe.plugins.envs.tabletop import TabletopEnv", MUJOCO_GL="osmesa")
+    assert r.returncode != 0
+    assert "MUJOCO_GL='osmesa'" in r.stderr and "apt-get install libosmesa6" in r.stderr

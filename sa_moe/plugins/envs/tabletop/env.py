@@ -41,7 +41,16 @@ from sa_moe.plugins.envs.base import (
 
 ensure_headless_gl()
 
-import mujoco  # noqa: E402  (MUJOCO_GL must be set before this import)
+try:
+    import mujoco  # noqa: E402  (MUJOCO_GL must be set before this import)
+except Exception as _err:  # noqa: BLE001 - e.g. MUJOCO_GL=osmesa without libOSMesa
+    import os as _os
+
+    raise EnvError(
+        f"tabletop: importing mujoco failed with MUJOCO_GL={_os.environ.get('MUJOCO_GL')!r} "
+        f"({type(_err).__name__}: {_err}); install that backend (OSMesa: apt-get install "
+        "libosmesa6) or unset MUJOCO_GL to use EGL"
+    ) from _err
 
 from sa_moe.plugins.envs.tabletop import objects as O  # noqa: E402
 from sa_moe.plugins.envs.tabletop.language import Goal  # noqa: E402
@@ -123,30 +132,31 @@ def quat_yaw(q: np.ndarray) -> float:
 
 
 def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    """An offscreen renderer: MuJoCo's GL backend (MUJOCO_GL, EGL by default), then EGL, then
-    OSMesa (for a process that imported mujoco before MUJOCO_GL was set), else a clear error."""
+    """An offscreen renderer: the MUJOCO_GL backend (EGL by default), then EGL, then OSMesa.
+
+    The backend is set explicitly, so a process that imported mujoco before MUJOCO_GL was set
+    (and so got GLFW, which needs a display) still renders headless; else a clear error.
+    """
     import os
 
     from mujoco.rendering.classic import gl_context
 
+    wanted = os.environ.get("MUJOCO_GL", "egl").lower()
+    order = [b for b in dict.fromkeys([wanted, "egl", "osmesa"]) if b in ("egl", "osmesa", "glfw")]
     errors = []
-    try:
-        return mujoco.Renderer(model, size, size)
-    except Exception as e:  # noqa: BLE001 - GL backends raise many kinds of errors
-        errors.append(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: {e}")
-    for backend in ("egl", "osmesa"):
+    for backend in order:
         try:
             module = __import__(f"mujoco.{backend}", fromlist=["GLContext"])
-            gl_context.GLContext = module.GLContext
+            if getattr(gl_context, "GLContext", None) is not module.GLContext:
+                gl_context.GLContext = module.GLContext
             return mujoco.Renderer(model, size, size)
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:  # noqa: BLE001 - GL backends raise many kinds of errors
             errors.append(f"{backend}: {e}")
     raise EnvError(
         "tabletop: cannot create an offscreen OpenGL context ("
         + "; ".join(errors)
         + "). Install EGL (libegl1) or OSMesa (apt-get install libosmesa6; MUJOCO_GL=osmesa "
-        "PYOPENGL_PLATFORM=osmesa), set MUJOCO_GL before mujoco is first imported, or pass "
-        "image_size=None for the state-only mode"
+        "PYOPENGL_PLATFORM=osmesa), or pass image_size=None for the state-only mode"
     )
 
 
