@@ -221,6 +221,29 @@ class _Planner:
             raise EnvError("playtable expert: no free spot on the table to put a block down")
         return min(spots, key=lambda xy: float(np.linalg.norm(xy - near[:2])))
 
+    def beside_spot(self, b: str) -> np.ndarray | None:
+        """A table spot 1 cm beside the block under held block ``b`` (face to face), clear of the
+        other blocks; None when nothing lies under ``b``."""
+        pos = self.block(b)[0]
+        under = [
+            o for o in S.BLOCKS if o != b and np.linalg.norm(self.block(o)[0][:2] - pos[:2]) < 0.04
+        ]
+        if not under:
+            return None
+        opos, oyaw = self.block(under[0])
+        d = S.BLOCK_HALF[under[0]][0] + S.BLOCK_HALF[b][0] + 0.01
+        others = [self.block(o)[0][:2] for o in S.BLOCKS if o not in (b, under[0])]
+        sides = [oyaw + k * math.pi / 2 for k in range(4)]
+        spots = [opos[:2] + d * np.array([math.cos(a), math.sin(a)]) for a in sides]
+        for xy in sorted(spots, key=lambda xy: float(np.linalg.norm(xy - pos[:2]))):
+            inside = (
+                S.BLOCK_AREA_X[0] - 0.05 <= xy[0] <= S.BLOCK_AREA_X[1] + 0.05
+                and S.BLOCK_AREA_Y[0] - 0.04 <= xy[1] <= S.BLOCK_AREA_Y[1] + 0.02
+            )
+            if inside and all(np.linalg.norm(xy - o) >= 0.078 for o in others):
+                return xy
+        return None
+
     def near_spot(self, b: str, at: np.ndarray) -> np.ndarray:
         """The table spot nearest ``at`` at least 7.8 cm from the other blocks (two blocks turned
         45 degrees touch at 7.4 cm)."""
@@ -272,7 +295,9 @@ class _Planner:
         narrow = min(side, key=lambda i: half[i])
         axis = rot[:, narrow]
         yaw = math.atan2(axis[0], -axis[1])  # the fingers close along (sin yaw, -cos yaw)
-        step = math.pi / 2 if abs(half[side[0]] - half[side[1]]) < 1e-3 else math.pi
+        # either horizontal side fits between the open fingers (8 cm) for every block: then any
+        # multiple of 90 degrees grasps; only a side too wide for the fingers rules its yaw out
+        step = math.pi / 2 if 2 * max(half[side]) <= 0.065 else math.pi
         cands = [_wrap(yaw + k * step) for k in range(int(round(2 * math.pi / step)))]
 
         # the fingers are symmetric: yaw and yaw + pi grasp alike, so take the candidate nearest
@@ -422,9 +447,15 @@ def plan(env: PlayTableEnv) -> list[Waypoint]:
         b, side = parts[1], parts[3]
         turn = math.pi / 2 if side == "left" else -math.pi / 2
         pl.go(*pl.pos, yaw=_wrap(pl.yaw + turn), tol=0.004, budget=80)
-        # set it down close by (CALVIN's oracle allows 10 cm of travel for a rotation)
-        spot = pl.near_spot(b, pl.block(b)[0])
-        dz = pl.block(b)[0][2] - env.tcp_pos()[2]
+        # set it down close by: CALVIN's oracle allows 10 cm of travel (height included) for a
+        # rotation, so beside the block it came off, squared to it, 1 cm apart
+        beside = pl.beside_spot(b)
+        spot = beside if beside is not None else pl.near_spot(b, pl.block(b)[0])
+        bpos, tcp = pl.block(b)[0], env.tcp_pos()
+        dz = bpos[2] - tcp[2]
+        c, s_ = math.cos(turn), math.sin(turn)  # the block's offset from the TCP turns with it
+        rel = bpos[:2] - tcp[:2]
+        spot = spot - np.array([c * rel[0] - s_ * rel[1], s_ * rel[0] + c * rel[1]])
         hz = S.BLOCK_HALF[b][2]
         pl.go(spot[0], spot[1], pl.pos[2])
         pl.go(spot[0], spot[1], hz - dz + 0.006, tol=0.003, speed=0.4)
