@@ -3,8 +3,10 @@
 An expert plans from the state at the start of a (sub)task: first a *prelude* that leaves
 whatever the previous subtask left (back out of the cabinet, up from the drawer, put down a block
 the task does not need), then the task's waypoints. Actions track the env's commanded TCP target,
-so a waypoint is reached exactly; a waypoint completes when the actual TCP is within tolerance, or
-when the gripper is blocked (pressing a limit), or after its step budget.
+so a waypoint is reached exactly and paths are straight lines; a waypoint completes when the
+actual TCP is within tolerance, or when the gripper is blocked (pressing a limit), or after its
+step budget. Planning waits until the blocks are at rest, and a plan that runs out without
+success is re-planned from the new state (closed loop, at most 3 times per task).
 """
 
 from __future__ import annotations
@@ -49,12 +51,6 @@ def grasp_yaw(block_yaw: float, prefer: float) -> float:
     """TCP yaw aligning the fingers with the block's faces, nearest to ``prefer``."""
     cands = [_wrap(block_yaw + k * math.pi / 2) for k in range(4)]
     return min(cands, key=lambda c: abs(_wrap(c - prefer)))
-
-
-def _extent(block: str, yaw: float) -> float:
-    """Half extent of a block along a world axis when turned by ``yaw``."""
-    h = S.BLOCK_HALF[block][0]
-    return h * (abs(math.cos(yaw)) + abs(math.sin(yaw)))
 
 
 class ScriptedExpert:
