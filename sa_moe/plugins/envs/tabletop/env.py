@@ -324,7 +324,7 @@ class TabletopEnv:
             if pose.on is None:
                 x, y, z = pose.x, pose.y, 0.0
             else:
-                cx, cy, z = self._support_centre(pose.on)
+                cx, cy, z = self.support_centre(pose.on)
                 x, y = cx + pose.x, cy + pose.y
             a = self._qadr[name]
             d.qpos[a : a + 3] = (x, y, z + 0.0005)
@@ -602,7 +602,7 @@ class TabletopEnv:
         for s in self._supports():
             if s != name and self.is_on(name, s, at_rest=False):
                 return f"on {self.noun(s)}"
-        if self._bottom_z(name) < 0.01:
+        if self.bottom_z(name) < 0.01:
             return "on the table"
         return "in the air"
 
@@ -684,7 +684,13 @@ class TabletopEnv:
         """Yaw of a body [rad]."""
         return quat_yaw(self.data.xquat[self._body[name]])
 
-    def _bottom_z(self, name: str) -> float:
+    @property
+    def movables(self) -> list[str]:
+        """Names of the free (graspable) objects of the scene."""
+        return list(self._movables)
+
+    def bottom_z(self, name: str) -> float:
+        """Height of a movable's frame (the centre of its base) [m]."""
         return float(self.data.xpos[self._body[name]][2])
 
     def _speed(self, name: str) -> float:
@@ -708,7 +714,7 @@ class TabletopEnv:
         out += [n for n in self._movables if O.CATALOGUE[self.spec.objects[n]].shape == "bowl"]
         return out
 
-    def _support_centre(self, support: str) -> tuple[float, float, float]:
+    def support_centre(self, support: str) -> tuple[float, float, float]:
         """(x, y, top z) of the middle of a support surface, in world coordinates."""
         if support == "stove":
             p = self.body_pos("stove")
@@ -731,9 +737,9 @@ class TabletopEnv:
             return p[0], p[1], p[2] + 0.008
         return p[0], p[1], p[2] + kind.height
 
-    def _in_region(self, name: str, support: str, xy: np.ndarray, shrink: float = 0.0) -> bool:
-        """Is world point ``xy`` over the support/container area of ``support``?"""
-        cx, cy, _ = self._support_centre(support)
+    def over_region(self, name: str, support: str, xy: np.ndarray, shrink: float = 0.0) -> bool:
+        """Is world point ``xy`` [2+] over the surface / interior of ``support``?"""
+        cx, cy, _ = self.support_centre(support)
         dx, dy = float(xy[0] - cx), float(xy[1] - cy)
         if support == "stove":
             return math.hypot(dx, dy) <= O.BURNER_RADIUS - shrink
@@ -768,12 +774,12 @@ class TabletopEnv:
         if support in self._qadr and support == self.held:
             return False
         p = self.body_pos(obj)
-        _, _, top = self._support_centre(support)
+        _, _, top = self.support_centre(support)
         if not (top - 0.012 <= p[2] <= top + 0.02):
             return False
         if at_rest and self._speed(obj) > 0.15:
             return False
-        return self._in_region(obj, support, p)
+        return self.over_region(obj, support, p)
 
     def is_in(self, obj: str, container: str, at_rest: bool = True) -> bool:
         """``obj`` rests inside ``container`` (basket, drawer or bowl): its centre over the
@@ -785,8 +791,8 @@ class TabletopEnv:
         if container in self._qadr and container == self.held:
             return False
         centre = self.data.site_xpos[self.model.site(f"{obj}_site").id]
-        bottom = self._bottom_z(obj)
-        _, _, floor = self._support_centre(container)
+        bottom = self.bottom_z(obj)
+        _, _, floor = self.support_centre(container)
         if container == "basket":
             rim = O.BASKET_RIM
         elif container == "cabinet_drawer":
@@ -797,7 +803,7 @@ class TabletopEnv:
             return False
         if at_rest and self._speed(obj) > 0.15:
             return False
-        return self._in_region(obj, container, centre)
+        return self.over_region(obj, container, centre)
 
     def is_open(self, thing: str) -> bool:
         """The drawer is open (beyond 0.10 m)."""

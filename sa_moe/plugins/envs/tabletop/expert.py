@@ -173,9 +173,9 @@ class ScriptedExpert:
             top = max(
                 top, {"cabinet": O.CABINET_TOP, "stove": O.KNOB_TOP, "basket": O.BASKET_RIM}[f]
             )
-        for n in env._movables:
+        for n in env.movables:
             if n != exclude:
-                top = max(top, env._bottom_z(n) + O.CATALOGUE[env.spec.objects[n]].height)
+                top = max(top, env.bottom_z(n) + O.CATALOGUE[env.spec.objects[n]].height)
         return top
 
     def _travel_z(self, carried: str | None) -> float:
@@ -201,7 +201,7 @@ class ScriptedExpert:
         p = env.body_pos(name)[:2]
         others = [
             (env.body_pos(n)[:2], O.CATALOGUE[env.spec.objects[n]].footprint)
-            for n in env._movables
+            for n in env.movables
             if n != name and float(np.linalg.norm(env.body_pos(n)[:2] - p)) < 0.2
         ]
 
@@ -258,7 +258,7 @@ class ScriptedExpert:
             return chosen[0]
 
         def release_height() -> float:
-            _, _, top = env._support_centre(dest)
+            _, _, top = env.support_centre(dest)
             if op == "On":
                 bottom = top + 0.008
             elif dest == "basket":
@@ -269,7 +269,7 @@ class ScriptedExpert:
                 bottom = top - 0.008 + O.CATALOGUE[env.spec.objects[dest]].height + 0.008
             held_off = off
             if env.held == obj:
-                held_off = env.tcp_pos()[2] - env._bottom_z(obj)
+                held_off = env.tcp_pos()[2] - env.bottom_z(obj)
             return bottom + held_off
 
         def above_dest() -> tuple[np.ndarray, float]:
@@ -295,7 +295,7 @@ class ScriptedExpert:
         """Where to put ``obj`` in/on ``dest``: the centre, or for the basket and the drawer the
         interior point farthest from what is already there."""
         env = self.env
-        cx, cy, _ = env._support_centre(dest)
+        cx, cy, _ = env.support_centre(dest)
         if op != "In" or dest not in ("basket", "cabinet_drawer"):
             return np.array([cx, cy])
         hx, hy = O.BASKET_INNER if dest == "basket" else O.DRAWER_INNER
@@ -307,8 +307,8 @@ class ScriptedExpert:
         ys = np.linspace(min(cy - max(hy - r, 0.0), ymax), ymax, 5)
         others = [
             env.body_pos(n)[:2]
-            for n in env._movables
-            if n != obj and env._in_region(n, dest, env.body_pos(n)[:2])
+            for n in env.movables
+            if n != obj and env.over_region(n, dest, env.body_pos(n)[:2])
         ]
         best, best_d = np.array([cx, min(cy, ymax)]), -1.0
         for x in xs:
