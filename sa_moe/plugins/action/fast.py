@@ -349,6 +349,15 @@ class FastActionTokenizer:
         return d
 
     @classmethod
+    def default(cls) -> FastActionTokenizer:
+        """The shipped default: ``sa_moe/data/fast_tabletop`` (T=10, D=7, scale 10, with its
+        QuantileNormalizer), fitted on scripted 10 Hz TabletopEnv chunks; regenerate with
+        ``python -m sa_moe.plugins.defaults --what fast``."""
+        from sa_moe.plugins.defaults import default_fast_dir
+
+        return cls.from_pretrained(default_fast_dir())
+
+    @classmethod
     def from_pretrained(cls, directory: str | Path) -> FastActionTokenizer:
         """Load what ``save_pretrained`` wrote."""
         d = Path(directory)

@@ -7,10 +7,17 @@ from sa_moe.registry import hookimpl
 
 @hookimpl
 def sa_moe_register_tokenizers(register) -> None:
-    """FAST action tokenizer (``FastActionTokenizer.fit`` / ``.from_pretrained(dir)``)."""
+    """FAST action tokenizer (``FastActionTokenizer.fit`` / ``.from_pretrained(dir)``) and
+    ``default_fast``, the shipped one fitted on 10 Hz TabletopEnv chunks."""
     register(
         "fast",
         "sa_moe.plugins.action.fast:FastActionTokenizer",
         modality="action",
         description="FAST: DCT + BPE action tokenizer (scipy.fft + tokenizers)",
+    )
+    register(
+        "default_fast",
+        "sa_moe.plugins.action.fast:FastActionTokenizer.default",
+        modality="action",
+        description="shipped FAST tokenizer (T=10, D=7, scale 10) fitted on TabletopEnv actions",
     )
