@@ -61,12 +61,69 @@ def default_fast_dir() -> Path:
 
 
 # -- VQ-VAE ----------------------------------------------------------------------------------
+CAMERAS = ("agentview", "robot0_eye_in_hand")
+FRESH_SEED = 41  # an initial state neither default was trained on
+
+
+def every_task_frames(
+    seed: int = FRESH_SEED, *, size: int = 64, max_steps: int = 12, every: int = 2
+) -> dict[str, np.ndarray]:
+    """Frames of both cameras from the start of a scripted episode of every TabletopEnv task.
+
+    Records ``max_steps`` control steps at 10 Hz from initial state ``seed`` and keeps every
+    ``every``-th observation: {camera: uint8 [40 * ceil(max_steps / 2 / every), size, size, 3]}.
+    """
+    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+
+    out: dict[str, list[np.ndarray]] = {c: [] for c in CAMERAS}
+    for suite in SUITES:
+        for task in range(len(TASKS[suite])):
+            env = TabletopEnv(suite, task, image_size=size, cameras=CAMERAS)
+            try:
+                ep = env.record(seed=seed, action_repeat=FAST_ACTION_REPEAT, max_steps=max_steps)
+            finally:
+                env.close()
+            for c in CAMERAS:
+                out[c].append(ep.frames[c][::every])
+    return {c: np.concatenate(v) for c, v in out.items()}
+
+
+def vqvae_camera_eval(tok, frames: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Per camera (and pooled): reconstruction MSE and the MSE of those frames' own mean image."""
+    from sa_moe.plugins.vision.train_vqvae import mean_image_baseline_mse, reconstruction_mse
+
+    sets = {**frames, "both": np.concatenate(list(frames.values()))}
+    return {
+        name: {
+            "frames": len(f),
+            "mse": reconstruction_mse(tok, f),
+            "mean_image_mse": mean_image_baseline_mse(f, f),
+        }
+        for name, f in sets.items()
+    }
+
+
 def build_vqvae(out: str | Path | None = None) -> dict:
     """Train the default VQ-VAE into out (default ``default_vqvae_dir()``); returns its report."""
     from sa_moe.plugins.vision.train_vqvae import main as train_main
 
     d = Path(out) if out is not None else default_vqvae_dir()
     report = asdict(train_main([*VQVAE_ARGS.split(), "--out", str(d)]))
+    write_vqvae_readme(d)
+    return report
+
+
+def write_vqvae_readme(d: Path) -> None:
+    """Evaluate the tokenizer saved in d on every task's fresh frames and write d/README.md."""
+    from sa_moe.plugins.vision import VQImageTokenizer
+
+    report = json.loads((d / "config.json").read_text())["train_report"]
+    cams = vqvae_camera_eval(VQImageTokenizer.from_pretrained(d), every_task_frames())
+    rows = "\n".join(
+        f"| {name} ({r['frames']} frames) | {r['mse']:.5f} | {r['mean_image_mse']:.5f} | "
+        f"{r['mean_image_mse'] / r['mse']:.1f}x |"
+        for name, r in cams.items()
+    )
     size_kb = (d / "model.safetensors").stat().st_size / 1024
     ratio = report["baseline_mse"] / report["eval_mse"]
     (d / "README.md").write_text(
@@ -76,11 +133,11 @@ def build_vqvae(out: str | Path | None = None) -> dict:
 3 stride-2 downsamplings: a 64x64 RGB frame -> 8x8 = 64 ids in [0, 256). Load it with
 `VQImageTokenizer.default()` (registered as tokenizer `default_vqvae`).
 
-Trained on {report["train_frames"]} frames of scripted `TabletopEnv` episodes (every suite and
-task, both cameras `agentview_image` and `robot0_eye_in_hand_image`, 10 Hz, initial states
-from seed 0), {report["steps"]} Adam steps of batch 32 on one CPU thread
+Trained on {report["train_frames"]} frames of scripted `TabletopEnv` episodes: every suite and
+task, both cameras (`agentview_image` and `robot0_eye_in_hand_image`), 10 Hz, initial states
+from seed 0 on; {report["steps"]} Adam steps of batch 32 on one CPU thread
 ({report["seconds"]:.0f} s). Held out: {report["eval_frames"]} frames of initial states from
-seed 25.
+seed 25 on.
 
 | held-out frames | MSE ([0, 1] pixels) |
 |---|---|
@@ -91,7 +148,15 @@ seed 25.
 {report["codebook_usage"]:.0%}. `model.safetensors` is {size_kb:.0f} KiB; `config.json` holds
 the sizes and this training report.
 
-Reproduce (deterministic on CPU, seeded):
+Every one of the 40 tasks, initial state {FRESH_SEED} (seen by neither default), the first
+frames of each scripted episode; baseline: the mean image of those very frames (an oracle, harder
+to beat than the training mean):
+
+| camera | VQ-VAE MSE | own-mean-image MSE | ratio |
+|---|---|---|---|
+{rows}
+
+Reproduce (deterministic on CPU, seeded; the weights come out bit-identical):
 
     python -m sa_moe.plugins.defaults --what vqvae
 
@@ -100,7 +165,6 @@ which runs
     python -m sa_moe.plugins.vision.train_vqvae {VQVAE_ARGS} --out sa_moe/data/{VQVAE_DIRNAME}
 """
     )
-    return report
 
 
 # -- FAST ------------------------------------------------------------------------------------

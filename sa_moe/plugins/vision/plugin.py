@@ -7,7 +7,8 @@ from sa_moe.registry import hookimpl
 
 @hookimpl
 def sa_moe_register_tokenizers(register) -> None:
-    """``emu3_vq`` (transformers' Emu3VQVAE) and ``vqvae`` (our small VQ-VAE)."""
+    """``emu3_vq`` (transformers' Emu3VQVAE), ``vqvae`` (our small VQ-VAE) and ``default_vqvae``
+    (the shipped one trained on TabletopEnv frames)."""
     register(
         "emu3_vq",
         "sa_moe.plugins.vision.emu3:Emu3ImageTokenizer",
@@ -19,4 +20,10 @@ def sa_moe_register_tokenizers(register) -> None:
         "sa_moe.plugins.vision.vqvae:VQImageTokenizer",
         modality="vision",
         description="small VQ-VAE trainable on CPU (python -m sa_moe.plugins.vision.train_vqvae)",
+    )
+    register(
+        "default_vqvae",
+        "sa_moe.plugins.vision.vqvae:VQImageTokenizer.default",
+        modality="vision",
+        description="shipped VQ-VAE (codebook 256, 64 px -> 8x8) trained on TabletopEnv frames",
     )

@@ -204,6 +204,15 @@ class VQImageTokenizer:
         return d
 
     @classmethod
+    def default(cls) -> VQImageTokenizer:
+        """The shipped default: ``sa_moe/data/vqvae_tabletop64`` (codebook 256, 64 px -> 8x8 ids),
+        trained on both TabletopEnv cameras; regenerate with
+        ``python -m sa_moe.plugins.defaults --what vqvae``."""
+        from sa_moe.plugins.defaults import default_vqvae_dir
+
+        return cls.from_pretrained(default_vqvae_dir())
+
+    @classmethod
     def from_pretrained(cls, directory: str | Path) -> VQImageTokenizer:
         """Load what ``save_pretrained`` wrote."""
         d = Path(directory)
