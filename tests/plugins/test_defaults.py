@@ -9,8 +9,8 @@ import torch
 
 import sa_moe
 from sa_moe.plugins import defaults
-from sa_moe.plugins.action import FastActionTokenizer, action_chunks
-from sa_moe.plugins.vision import VQImageTokenizer
+from sa_moe.plugins.action import FastActionTokenizer, FastTokenizerError, action_chunks
+from sa_moe.plugins.vision import ImageTokenizerError, VQImageTokenizer
 from sa_moe.plugins.vision.train_vqvae import mean_image_baseline_mse, reconstruction_mse
 
 DATA = Path(sa_moe.__file__).parent / "data"
@@ -143,6 +143,15 @@ def test_defaults_are_registered_as_tokenizer_plugins():
     assert isinstance(pm.lookup("tokenizers", "default_fast")(), FastActionTokenizer)
     assert pm.entry("tokenizers", "default_vqvae").meta["modality"] == "vision"
     assert pm.entry("tokenizers", "default_fast").meta["modality"] == "action"
+
+
+def test_missing_defaults_name_the_regeneration_command(monkeypatch, tmp_path):
+    monkeypatch.setattr(defaults, "default_vqvae_dir", lambda: tmp_path / "none")
+    monkeypatch.setattr(defaults, "default_fast_dir", lambda: tmp_path / "none")
+    with pytest.raises(ImageTokenizerError, match="defaults --what vqvae"):
+        VQImageTokenizer.default()
+    with pytest.raises(FastTokenizerError, match="defaults --what fast"):
+        FastActionTokenizer.default()
 
 
 @pytest.mark.slow

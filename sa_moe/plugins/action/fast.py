@@ -355,7 +355,13 @@ class FastActionTokenizer:
         ``python -m sa_moe.plugins.defaults --what fast``."""
         from sa_moe.plugins.defaults import default_fast_dir
 
-        return cls.from_pretrained(default_fast_dir())
+        d = default_fast_dir()
+        if not (d / TOKENIZER_FILE).is_file():
+            raise FastTokenizerError(
+                f"FastActionTokenizer.default: {d / TOKENIZER_FILE} is missing; regenerate it "
+                "with `python -m sa_moe.plugins.defaults --what fast`"
+            )
+        return cls.from_pretrained(d)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FastActionTokenizer:

@@ -210,7 +210,13 @@ class VQImageTokenizer:
         ``python -m sa_moe.plugins.defaults --what vqvae``."""
         from sa_moe.plugins.defaults import default_vqvae_dir
 
-        return cls.from_pretrained(default_vqvae_dir())
+        d = default_vqvae_dir()
+        if not (d / WEIGHTS_FILE).is_file():
+            raise ImageTokenizerError(
+                f"VQImageTokenizer.default: {d / WEIGHTS_FILE} is missing; regenerate it with "
+                "`python -m sa_moe.plugins.defaults --what vqvae`"
+            )
+        return cls.from_pretrained(d)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> VQImageTokenizer:
