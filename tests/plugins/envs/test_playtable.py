@@ -431,3 +431,21 @@ def test_ten_hz_demonstrations_and_questions():
         e.close()
     with pytest.raises(EnvError, match="action_repeat"):
         PlayTableEnv(cameras=()).record(seed=0, action_repeat=0)
+
+
+def test_panda_option_drives_the_arm_by_ik():
+    e = PlayTableEnv(task="lift_red_block_table", cameras=(), robot="panda")
+    try:
+        obs, _ = e.reset(seed=0)
+        arm0 = obs["robot_obs"][7:14].copy()
+        assert np.abs(arm0).max() > 0.1  # the Panda's 7 joints fill CALVIN's arm slots
+        for task in ("lift_red_block_table", "turn_on_led", "push_blue_block_right"):
+            ok, _ = run_expert(e, task, 1)
+            assert ok, f"panda: {task}"
+        assert np.abs(e.robot_obs()[7:14] - arm0).max() > 0.05
+        obs, _ = e.reset(seed=0, options={"task": "open_drawer"})
+        np.testing.assert_allclose(obs["robot_obs"][:3], e._target_pos, atol=3e-3)  # IK reset
+    finally:
+        e.close()
+    with pytest.raises(EnvError, match="unknown robot 'ur5'"):
+        PlayTableEnv(robot="ur5")

@@ -25,6 +25,7 @@ LIGHT_RGBA = {
     "led": ((0.1, 0.25, 0.1, 1), (0.1, 1.0, 0.2, 1)),
 }
 ENV = "playtable"
+ROBOTS = ("floating", "panda")
 
 
 def _wrap(a: float) -> float:
@@ -41,6 +42,9 @@ class PlayTableEnv:
             (gripper).
         cameras: which of ``"rgb_static"``, ``"rgb_gripper"`` to render; ``()`` = state only.
         max_steps: steps before ``truncated`` (CALVIN: 360 per subtask).
+        robot: ``"floating"`` (default: a two-finger gripper held by a fixed constraint) or
+            ``"panda"`` (pybullet_data's Franka Panda, the TCP target reached by damped IK;
+            ``robot_obs[7:14]`` then holds its 7 arm joints).
 
     Observation dict: ``robot_obs`` [15] float64 (tcp pos 3, tcp euler 3, gripper width 1, arm
     joints 7 (zeros: the floating gripper has no arm), gripper action 1), ``scene_obs`` [24]
@@ -59,7 +63,10 @@ class PlayTableEnv:
         image_size: int | dict[str, int] | None = None,
         cameras: Sequence[str] = CAMERAS,
         max_steps: int = EP_LEN,
+        robot: str = "floating",
     ) -> None:
+        if robot not in ROBOTS:
+            raise EnvError(f"{ENV}: unknown robot {robot!r}; choose one of {ROBOTS}")
         if task is not None and task not in TASKS:
             raise EnvError(f"{ENV}: unknown task {task!r}; choose one of {', '.join(TASK_NAMES)}")
         bad = [c for c in cameras if c not in CAMERAS]
@@ -82,7 +89,8 @@ class PlayTableEnv:
         self.max_steps = max_steps
         self.task = task
         self._client = p.connect(p.DIRECT)
-        self.ids = S.build_scene(self._client)
+        self.robot = robot
+        self.ids = S.build_scene(self._client, robot)
         self._rng = np.random.default_rng(0)
         self._task_serial = 0
         self._start: Snapshot | None = None
@@ -173,15 +181,18 @@ class PlayTableEnv:
         self._target_rpy = rpy
         self._grip = 1.0 if a[6] >= 0 else -1.0
         orn = p.getQuaternionFromEuler(rpy.tolist())
-        p.changeConstraint(
-            self.ids.constraint,
-            self._target_pos.tolist(),
-            orn,
-            maxForce=S.GRIPPER_FORCE,
-            physicsClientId=c,
-        )
+        if self.ids.arm:
+            self._drive_arm(self._target_pos, orn)
+        else:
+            p.changeConstraint(
+                self.ids.constraint,
+                self._target_pos.tolist(),
+                orn,
+                maxForce=S.GRIPPER_FORCE,
+                physicsClientId=c,
+            )
         width = S.FINGER_LIMIT if self._grip > 0 else 0.0
-        for j in (0, 1):
+        for j in self.ids.fingers:
             p.setJointMotorControl2(
                 g,
                 j,
@@ -192,6 +203,48 @@ class PlayTableEnv:
                 physicsClientId=c,
             )
         self._simulate(S.ACTION_REPEAT)
+
+    def _arm_ik(
+        self, pos: Sequence[float], orn: Sequence[float], null_space: bool = True
+    ) -> list[float]:
+        """Panda joint angles [7] putting the TCP at ``pos``/``orn``: PyBullet's damped IK from the
+        current joints, with the rest pose as null-space target (``null_space``) or exact."""
+        c, g = self._client, self.ids.gripper
+        kw: dict[str, Any] = {}
+        if null_space:
+            lo = [p.getJointInfo(g, j, physicsClientId=c)[8] for j in self.ids.arm] + [0.0, 0.0]
+            hi = [p.getJointInfo(g, j, physicsClientId=c)[9] for j in self.ids.arm] + [
+                S.FINGER_LIMIT
+            ] * 2
+            kw = dict(
+                lowerLimits=lo,
+                upperLimits=hi,
+                jointRanges=[h - low for low, h in zip(lo, hi, strict=True)],
+                restPoses=list(S.PANDA_REST) + [S.FINGER_LIMIT] * 2,
+            )
+        q = p.calculateInverseKinematics(
+            g,
+            self.ids.tcp_link,
+            list(pos),
+            list(orn),
+            maxNumIterations=100,
+            residualThreshold=1e-6,
+            physicsClientId=c,
+            **kw,
+        )
+        return list(q[:7])
+
+    def _drive_arm(self, pos: np.ndarray, orn: Sequence[float]) -> None:
+        q = self._arm_ik(pos, orn, null_space=False)
+        p.setJointMotorControlArray(
+            self.ids.gripper,
+            list(self.ids.arm),
+            p.POSITION_CONTROL,
+            targetPositions=q,
+            forces=[87.0] * 4 + [12.0] * 3,
+            positionGains=[0.3] * 7,
+            physicsClientId=self._client,
+        )
 
     def _simulate(self, n: int) -> None:
         c, t, j = self._client, self.ids.table, self.ids.joints
@@ -226,17 +279,20 @@ class PlayTableEnv:
         return int(q > S.SWITCH_ON)
 
     # ------------------------------------------------------------------ state
+    def _tcp(self) -> tuple[Any, Any]:
+        g, c = self.ids.gripper, self._client
+        if self.ids.tcp_link < 0:
+            return p.getBasePositionAndOrientation(g, physicsClientId=c)
+        ls = p.getLinkState(g, self.ids.tcp_link, computeForwardKinematics=True, physicsClientId=c)
+        return ls[4], ls[5]
+
     def tcp_pos(self) -> np.ndarray:
         """Actual TCP position [3] (m)."""
-        return np.asarray(
-            p.getBasePositionAndOrientation(self.ids.gripper, physicsClientId=self._client)[0]
-        )
+        return np.asarray(self._tcp()[0])
 
     def tcp_orn(self) -> np.ndarray:
         """Actual TCP orientation quaternion [4] (x, y, z, w)."""
-        return np.asarray(
-            p.getBasePositionAndOrientation(self.ids.gripper, physicsClientId=self._client)[1]
-        )
+        return np.asarray(self._tcp()[1])
 
     def joint(self, name: str) -> float:
         """Position of a table joint (``base__drawer``, ``base__slide``, ``base__switch``, ``base__button``)."""
@@ -258,9 +314,10 @@ class PlayTableEnv:
     def robot_obs(self) -> np.ndarray:
         """CALVIN's robot_obs [15]."""
         c, g = self._client, self.ids.gripper
-        width = sum(p.getJointState(g, j, physicsClientId=c)[0] for j in (0, 1))
+        width = sum(p.getJointState(g, j, physicsClientId=c)[0] for j in self.ids.fingers)
         euler = p.getEulerFromQuaternion(self.tcp_orn().tolist())
-        return np.concatenate([self.tcp_pos(), euler, [width], np.zeros(7), [self._grip]])
+        arm = [p.getJointState(g, j, physicsClientId=c)[0] for j in self.ids.arm] or [0.0] * 7
+        return np.concatenate([self.tcp_pos(), euler, [width], arm, [self._grip]])
 
     def scene_obs(self) -> np.ndarray:
         """CALVIN's scene_obs [24]."""
@@ -397,9 +454,17 @@ class PlayTableEnv:
         self._target_pos = np.asarray(pos, dtype=np.float64)
         self._target_rpy = np.array([math.pi, 0.0, yaw])
         orn = p.getQuaternionFromEuler(self._target_rpy.tolist())
-        p.resetBasePositionAndOrientation(g, pos, orn, physicsClientId=c)
-        p.resetBaseVelocity(g, (0, 0, 0), (0, 0, 0), physicsClientId=c)
-        for j in (0, 1):
+        if self.ids.arm:  # iterate IK on the kinematic state until the TCP sits at the pose
+            for k in range(30):  # null-space IK first (a natural posture), then exact
+                for j, q in zip(
+                    self.ids.arm, self._arm_ik(pos, orn, null_space=k < 10), strict=True
+                ):
+                    p.resetJointState(g, j, q, physicsClientId=c)
+            self._drive_arm(np.asarray(pos), orn)
+        else:
+            p.resetBasePositionAndOrientation(g, pos, orn, physicsClientId=c)
+            p.resetBaseVelocity(g, (0, 0, 0), (0, 0, 0), physicsClientId=c)
+        for j in self.ids.fingers:
             width = S.FINGER_LIMIT if open_ else 0.0
             p.resetJointState(g, j, width, physicsClientId=c)
             p.setJointMotorControl2(
@@ -411,9 +476,10 @@ class PlayTableEnv:
                 maxVelocity=0.6,
                 physicsClientId=c,
             )
-        p.changeConstraint(
-            self.ids.constraint, list(pos), orn, maxForce=S.GRIPPER_FORCE, physicsClientId=c
-        )
+        if not self.ids.arm:
+            p.changeConstraint(
+                self.ids.constraint, list(pos), orn, maxForce=S.GRIPPER_FORCE, physicsClientId=c
+            )
         self._grip = 1.0 if open_ else -1.0
 
     def _place_block(self, block: str, pos: Sequence[float], yaw: float) -> None:
@@ -437,7 +503,7 @@ class PlayTableEnv:
         c, t, j, rng = self._client, self.ids.table, self.ids.joints, self._rng
         # rebuild the world (3 ms): no contact cache or solver warm start survives from earlier
         # episodes, so the same seed gives bit-identical episodes whatever ran before
-        self.ids = S.build_scene(c)
+        self.ids = S.build_scene(c, self.robot)
         t, j = self.ids.table, self.ids.joints
         self._lights = {"lightbulb": -1, "led": -1}
         drawer = S.DRAWER_OPEN if state["drawer"] == "open" else S.DRAWER_CLOSED

@@ -286,10 +286,16 @@ class SceneIds:
     blocks: dict[str, int]
     links: dict[str, int]  # table link name -> link index (base_link = -1)
     joints: dict[str, int]  # table joint name -> joint index
+    robot: str = "floating"
+    fingers: tuple[int, int] = (0, 1)  # finger joint indices of the robot body
+    arm: tuple[int, ...] = ()  # arm joint indices (the Panda's 7; none for the floating gripper)
+    tcp_link: int = -1  # link whose frame is the TCP (-1: the base, i.e. the floating gripper)
 
 
-def build_scene(client: int) -> SceneIds:
-    """Load the table, the gripper and the blocks into ``client`` (a fresh DIRECT client)."""
+def build_scene(client: int, robot: str = "floating") -> SceneIds:
+    """Load the table, the robot and the blocks into ``client`` (a fresh DIRECT client). robot:
+    ``"floating"`` (the constraint-driven two-finger gripper) or ``"panda"`` (pybullet_data's
+    Franka Panda on a pedestal in front of the table, driven by inverse kinematics)."""
     p.resetSimulation(physicsClientId=client)
     p.setGravity(0, 0, -9.81, physicsClientId=client)
     p.setTimeStep(TIME_STEP, physicsClientId=client)
@@ -346,6 +352,9 @@ def build_scene(client: int) -> SceneIds:
             physicsClientId=client,
         )
         blocks[name] = uid
+    if robot == "panda":
+        p.removeBody(gripper, physicsClientId=client)
+        return _add_panda(client, table, blocks, links, joints)
     for j in range(p.getNumJoints(gripper, physicsClientId=client)):
         p.changeDynamics(gripper, j, lateralFriction=1.5, physicsClientId=client)
     p.changeDynamics(gripper, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
@@ -362,6 +371,29 @@ def build_scene(client: int) -> SceneIds:
         physicsClientId=client,
     )
     return SceneIds(client, table, gripper, cid, blocks, links, joints)
+
+
+PANDA_BASE = (0.0, -0.5, 0.05)  # on a pedestal past the table's front edge, above the drawer
+PANDA_REST = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
+
+
+def _add_panda(client: int, table: int, blocks: dict, links: dict, joints: dict) -> SceneIds:
+    import pybullet_data
+
+    path = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+    uid = p.loadURDF(path, PANDA_BASE, useFixedBase=True, physicsClientId=client)
+    names = {
+        p.getJointInfo(uid, j, physicsClientId=client)[1].decode(): j
+        for j in range(p.getNumJoints(uid, physicsClientId=client))
+    }
+    arm = tuple(names[f"panda_joint{i}"] for i in range(1, 8))
+    fingers = (names["panda_finger_joint1"], names["panda_finger_joint2"])
+    for j, q in zip(arm, PANDA_REST, strict=True):
+        p.resetJointState(uid, j, q, physicsClientId=client)
+    for j in fingers:
+        p.changeDynamics(uid, j, lateralFriction=1.5, physicsClientId=client)
+    tcp = names["panda_grasptarget_hand"]
+    return SceneIds(client, table, uid, -1, blocks, links, joints, "panda", fingers, arm, tcp)
 
 
 def spot_clear(xy: np.ndarray, other: np.ndarray) -> bool:
