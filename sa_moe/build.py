@@ -313,6 +313,25 @@ def _plugin_group(system: System, key: str, kind: str) -> dict[str, Any]:
     return out
 
 
+def _share_text_tokenizer(system: System) -> None:
+    """Give the text-side experts that carry no tokenizer of their own (tiny experts built from
+    a config) the text tokenizer, so the layout's special tokens get one id in both."""
+    text = system.tokenizers.get("text")
+    if text is None or system.layout is None:
+        return
+    hf = getattr(text, "hf", text)
+    for seg in system.layout.all_segments:
+        if seg.modality in ("text", "prompt"):
+            expert = system.experts.get(seg.expert)
+            if expert is not None and expert.tokenizer is None:
+                if len(hf) > expert.vocab_size:
+                    raise BuildError(
+                        f"the text tokenizer has {len(hf)} ids but expert {seg.expert!r} only "
+                        f"{expert.vocab_size}; raise its vocab_size in the size config"
+                    )
+                expert.tokenizer = hf
+
+
 def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
     """Turn a composed config (``sa_moe.conf.compose([...])``) into objects.
 
@@ -329,13 +348,14 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
 
         system.experts = build_experts(cfg)
         system.model = SAMoE(list(system.experts.values()))
-    if "layout" in wanted and cfg.get("layout") is not None:
-        system.layout = build_layout(cfg, list(system.experts))
-        system.special_token_ids = system.layout.attach(system.experts)
     token = _BUILDING.set(system.experts)
     try:
         if "tokenizers" in wanted:
             _plugin_group(system, "tokenizers", "tokenizer")
+        if "layout" in wanted and cfg.get("layout") is not None:
+            system.layout = build_layout(cfg, list(system.experts))
+            _share_text_tokenizer(system)
+            system.special_token_ids = system.layout.attach(system.experts)
         if "encoders" in wanted:
             _plugin_group(system, "encoders", "encoder")
         if "modalities" in wanted:

@@ -34,7 +34,26 @@ experts: {}              # name -> expert/*.yaml
 modalities: {}           # name -> modality/*.yaml
 tokenizers:              # name -> tokenizer/*.yaml
   text: ${size.text_tokenizer}
+  image: ${size.image_tokenizer}
+  action: ${size.action_tokenizer}
+# where image and FAST ids sit in the vision/action expert's vocabulary (sa_moe.runtime.parts)
+vocab: ${size.vocab}
 encoders: {}             # name -> encoder/*.yaml
+
+# sa-moe run: a duplex session against `env` driven by a spoken script
+run:
+  seconds: 20              # length of the script; the episode also ends at success / step limit
+  instruction_at: 0.2      # when the env's instruction is spoken (espeak-ng)
+  events: []               # more utterances: [{at: 6.0, text: "What are you holding?", kind: query}]
+  backend: incremental     # incremental (unified KV cache) | reprefill (the authors' way)
+  task: default            # system prompt: default | asr | qa | vqa
+  temperature: 0.0         # 0 = greedy
+  max_action_tokens: 64    # FAST ids decoded per block at most
+  image_size: 64           # camera size fed to the image tokenizer
+  actions_per_second: 10   # 10 actions per 1 s block; each held for control_hz / 10 env steps
+  pace: false              # sleep so each block takes its real duration
+  progress: true
+  out_dir: null            # default runs/<experiment>-<time>
 
 hydra:
   job:

@@ -90,13 +90,14 @@ def joint_layer(
     mask: bool [B, 1, T, K] (True = attend) or None for plain causal attention.
     Returns the new residual streams, hidden[e] -> [N_e, hidden_e].
     """
-    # Per expert: [N_e, heads + 2 * kv_heads, head_dim] = rotated q | rotated k | v, so that one
-    # gather puts all three in sequence order.
-    parts: list[torch.Tensor | None] = []
+    # One [B*T, heads + 2 * kv_heads, head_dim] buffer in sequence order, q | k | v along the
+    # head axis: each expert writes its rotated q, k and its v rows straight into it (one copy).
+    qkv: torch.Tensor | None = None
     n_heads = n_kv = head_dim = 0
-    for layer, h, (cos, sin), n in zip(layers, hidden, rope, routing.counts, strict=True):
+    for layer, h, (cos, sin), n, idx in zip(
+        layers, hidden, rope, routing.counts, routing.index, strict=True
+    ):
         if n == 0:
-            parts.append(None)
             continue
         attn = layer.self_attn
         head_dim = attn.head_dim
@@ -107,9 +108,13 @@ def joint_layer(
         if getattr(attn, "q_norm", None) is not None:  # Qwen3-style per-head norms
             q, k = attn.q_norm(q), attn.k_norm(k)
         n_heads, n_kv = q.shape[1], k.shape[1]
-        parts.append(torch.cat([apply_rope(torch.cat([q, k], 1), cos, sin), v], 1))
-
-    qkv = routing.merge(parts).view(batch, seq, n_heads + 2 * n_kv, head_dim).transpose(1, 2)
+        if qkv is None:
+            qkv = h.new_empty(batch * seq, n_heads + 2 * n_kv, head_dim)
+        if routing.inverse is None:  # one expert owns every row: no scatter needed
+            qkv = torch.cat([apply_rope(torch.cat([q, k], 1), cos, sin), v], 1)
+            break
+        qkv.index_copy_(0, idx, torch.cat([apply_rope(torch.cat([q, k], 1), cos, sin), v], 1))
+    qkv = qkv.view(batch, seq, n_heads + 2 * n_kv, head_dim).transpose(1, 2)
     q, k, v = qkv.split([n_heads, n_kv, n_kv], dim=1)
     if cache is not None:
         k, v = cache.kv(layer_idx, k, v, write=write_cache)

@@ -15,3 +15,15 @@ lora_rank: 256
 text_tokenizer:
   _plugin_: hf_text
   directory: ${paths.speech_llm}
+# Emu3's VQ-VAE and a fitted FAST tokenizer, from local directories
+image_tokenizer:
+  _plugin_: emu3_vq
+  _call_: from_pretrained
+  directory: ${paths.image_tokenizer}
+action_tokenizer:
+  _plugin_: fast
+  _call_: from_pretrained
+  directory: ${paths.action_tokenizer}
+vocab:
+  image_offset: null        # null: Emu3's <|visual token NNNNNN|> block in the expert's tokenizer
+  fast_last_id: null        # null: pad id - 1 (FAST+ fills the ids just below the pad id)

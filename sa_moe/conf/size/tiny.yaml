@@ -75,3 +75,11 @@ lora_rank: 8
 # the text tokenizer of the text-side expert: the embedded BPE (1173 ids < vocab 2048 above)
 text_tokenizer:
   _plugin_: default_text
+# the embedded default image and action tokenizers (sa_moe/data/, python -m sa_moe.plugins.defaults)
+image_tokenizer:
+  _plugin_: default_vqvae   # 64 px -> 8x8 ids, codebook 256, trained on tabletop frames
+action_tokenizer:
+  _plugin_: default_fast    # FAST scale 10, vocab 1024, fitted on scripted tabletop chunks
+vocab:
+  image_offset: 1024        # codebook id i -> action-expert id 1024 + i
+  fast_last_id: null        # null: pad id - 1, as ELLSA (FAST id f -> last_id - f)

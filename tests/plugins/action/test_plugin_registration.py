@@ -14,7 +14,15 @@ def test_modality_tokenizers_are_registered_by_name():
         autoload_entry_points=False,
     ).load()
     assert pm.problems == []
-    assert pm.available("tokenizers") == ["default_text", "emu3_vq", "fast", "hf_text", "vqvae"]
+    assert pm.available("tokenizers") == [
+        "default_fast",
+        "default_text",
+        "default_vqvae",
+        "emu3_vq",
+        "fast",
+        "hf_text",
+        "vqvae",
+    ]
     assert pm.lookup("tokenizers", "fast") is FastActionTokenizer
     assert pm.lookup("tokenizers", "emu3_vq") is Emu3ImageTokenizer
     assert pm.lookup("tokenizers", "vqvae") is VQImageTokenizer
