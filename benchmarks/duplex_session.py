@@ -42,7 +42,7 @@ def main() -> None:
             "size=tiny",
             "env=tabletop",
             "env.image_size=64",
-            "env.max_steps=100000",
+            "+env.max_steps=100000",
         ]
     )
     system = build(cfg)

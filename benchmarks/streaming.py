@@ -25,6 +25,7 @@ sys.path[:] = [
 ]
 
 import argparse
+import statistics
 import time
 
 import torch
@@ -276,18 +277,37 @@ def main() -> None:
             inputs = block_inputs(rng, args.hidden, 4096)
             for k, b in backends.items():
                 lat[k].append(b.step(blk, inputs))
+
+    def at(k: str, n: int) -> float:
+        """Latency 'at block n': median of blocks n-4..n (one block alone is too noisy here)."""
+        return statistics.median(lat[k][max(0, n - 5) : n])
+
+    print("latency at block n = median of blocks n-4..n")
     for k, b in backends.items():
-        at = "  ".join(f"block {n}: {lat[k][n - 1] * 1e3:7.1f} ms" for n in (10, 30, args.blocks))
+        at_s = "  ".join(f"block {n}: {at(k, n) * 1e3:7.1f} ms" for n in (10, 30, args.blocks))
         rows = len(b.cache) if not b.reprefill else sum(h[0].shape[1] for h in b.history)
         mem = b.cache.nbytes() / 2**20
         print(
-            f"{k:24s} {at}   cache rows {rows:6d}  KV {mem:6.2f} MiB"
+            f"{k:24s} {at_s}   cache rows {rows:6d}  KV {mem:6.2f} MiB"
             if not b.reprefill
-            else f"{k:24s} {at}   (fresh cache each block)"
+            else f"{k:24s} {at_s}   (fresh cache each block)"
         )
-    a, c = lat["a_incremental_windowed"], lat["c_reprefill"]
-    print(f"a_flatness_block60_over_block10: {a[args.blocks - 1] / a[9]:.3f}")
-    print(f"incremental_vs_reprefill_at_block_60: {c[args.blocks - 1] / a[args.blocks - 1]:.2f}")
+    a, c, n = "a_incremental_windowed", "c_reprefill", args.blocks
+    print(f"a_flatness_interleaved_block60_over_block10: {at(a, n) / at(a, 10):.3f}")
+    # Interleaved with (c)'s ever larger re-prefills, (a)'s late blocks run on a polluted cache
+    # and allocator; its flatness is measured again with (a) alone.
+    alone = Backend(model, evict=True, reprefill=False)
+    alone.next_pos = 0
+    rng = torch.Generator().manual_seed(0)
+    lat["a_alone"] = []
+    with torch.no_grad():
+        for blk in range(args.blocks):
+            lat["a_alone"].append(alone.step(blk, block_inputs(rng, args.hidden, 4096)))
+    print(
+        f"a_alone: block 10: {at('a_alone', 10) * 1e3:.1f} ms  block {n}: {at('a_alone', n) * 1e3:.1f} ms"
+    )
+    print(f"a_flatness_block60_over_block10: {at('a_alone', n) / at('a_alone', 10):.3f}")
+    print(f"incremental_vs_reprefill_at_block_60: {at(c, n) / at(a, n):.2f}")
 
 
 if __name__ == "__main__":

@@ -82,12 +82,14 @@ def joint_layer(
     cache: UnifiedKVCache | None,
     write_cache: bool,
     dropout: float,
+    causal: bool = True,
 ) -> list[torch.Tensor]:
     """One SA-MoE layer.
 
     layers[e]: expert e's HF decoder layer; hidden[e]: [N_e, hidden_e] residual stream of expert
     e's tokens; rope[e]: (cos, sin) [N_e, 1, head_dim] at those tokens' global positions;
-    mask: bool [B, 1, T, K] (True = attend) or None for plain causal attention.
+    mask: bool [B, 1, T, K] (True = attend), or None with ``causal`` (plain causal attention)
+    or without it (one new token that attends to every cached row).
     Returns the new residual streams, hidden[e] -> [N_e, hidden_e].
     """
     # One [B*T, heads + 2 * kv_heads, head_dim] buffer in sequence order, q | k | v along the
@@ -123,7 +125,7 @@ def joint_layer(
         k,
         v,
         attn_mask=mask,
-        is_causal=mask is None,
+        is_causal=causal,
         dropout_p=dropout,
         enable_gqa=n_heads != n_kv,
     )

@@ -175,6 +175,7 @@ class SAMoE(nn.Module):
             else attention_mask.bool()
         )
         mask = self._mask(valid, attn_mask, cache)
+        causal = mask is None and (cache is None or len(cache) == 0)
         write = cache is not None and update_cache and not cache.read_only
         dropout = float(getattr(self.experts[0].config, "attention_dropout", 0.0) or 0.0)
         dropout = dropout if self.training else 0.0
@@ -191,6 +192,7 @@ class SAMoE(nn.Module):
                 cache=cache,
                 write_cache=write,
                 dropout=dropout,
+                causal=causal,
             )
         if write:
             cache.commit(position_ids, expert_ids, valid, block_ids, segment_ids)
@@ -230,8 +232,11 @@ class SAMoE(nn.Module):
         """bool [B, 1, T, len(cache) + T] (True = attend), or None for plain causal attention."""
         bsz, seq = valid.shape
         cached = cache is not None and len(cache) > 0
-        if not cached and attn_mask is None and bool(valid.all()):
-            return None
+        if attn_mask is None and bool(valid.all()):
+            if not cached:
+                return None
+            if seq == 1 and bool(cache.meta.valid.all()):  # one new token sees every row
+                return None
         causal = torch.ones(seq, seq, dtype=torch.bool, device=valid.device).tril()
         new = causal[None] & valid[:, None, :]
         if attn_mask is not None:
