@@ -1,1 +1,0 @@
-_plugin_: touch
