@@ -30,20 +30,10 @@ T = 10
 
 
 def tabletop_trajectories(seeds: range) -> list[np.ndarray]:
-    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+    """Scripted tabletop actions at 10 Hz (the recipe the shipped FAST tokenizer was fitted on)."""
+    from sa_moe.plugins.defaults import tabletop_action_trajectories
 
-    out = []
-    for suite in SUITES:
-        for task in range(len(TASKS[suite])):
-            env = TabletopEnv(suite, task, image_size=None)
-            try:
-                for s in seeds:
-                    ep = env.record(seed=s, action_repeat=2)
-                    if ep.steps >= T:
-                        out.append(ep.actions)
-            finally:
-                env.close()
-    return out
+    return tabletop_action_trajectories(seeds, action_repeat=2)
 
 
 def smooth_chunks(n: int, seed: int, D: int = 7) -> np.ndarray:
