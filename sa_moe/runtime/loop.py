@@ -9,6 +9,7 @@ It writes an episode record (JSON), a timeline picture (PNG) and the front-camer
 from __future__ import annotations
 
 import json
+import textwrap
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -270,7 +271,8 @@ def plot_timeline(rec: EpisodeRecord, path: str | Path) -> None:
     axes[3].axhline(block_ms, color="k", linestyle="--", linewidth=1)
     axes[3].set_ylabel("ms / block")
     axes[3].set_xlabel("block")
-    fig.suptitle(f"{rec.task}: {rec.instruction!r} - {rec.ended_by}, success={rec.success}")
+    title = f"{rec.task}: {rec.instruction!r} - {rec.ended_by}, success={rec.success}"
+    fig.suptitle(textwrap.fill(title, 100), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
