@@ -208,3 +208,23 @@ def test_decode_matches_step_by_step_greedy(experts):
         generator=g2,
     )
     assert s1.item(0) == s2.item(0)
+
+
+def test_bf16_forward_and_cache_follow_the_model_dtype(experts):
+    model = _model(experts, 2)
+    ids = torch.randint(0, 89, (1, 16))
+    route = ellsa_route(1, 16, 2)
+    ref = model(ids, route)
+    model.to(torch.bfloat16)
+    try:
+        cache = model.new_cache(1)
+        a = model(ids[:, :10], route[:, :10], cache=cache)
+        b = model(ids[:, 10:], route[:, 10:], cache=cache)
+        assert cache._k[0].dtype == torch.bfloat16
+        for e in range(2):
+            got = torch.cat([a.logits[e], b.logits[e]]).float()
+            assert got.dtype == torch.float32 and torch.isfinite(got).all()
+            # bf16 keeps ~3 significant digits: the logits stay close to fp32's
+            assert (got - ref.logits[e]).abs().max() < 0.1 * ref.logits[e].abs().max()
+    finally:
+        model.float()
