@@ -97,11 +97,6 @@ class BlockOutput:
     def overran(self) -> bool:
         return self.realtime_factor > 1.0
 
-    def __getattr__(self, name: str) -> Any:  # single-item convenience: out.text, out.actions
-        if name != "items" and len(self.__dict__.get("items", ())) == 1:
-            return getattr(self.items[0], name)
-        raise AttributeError(name)
-
 
 class DuplexSession:
     """Block-by-block streaming over one model (``with session.streaming(batch): ...``).
