@@ -317,6 +317,9 @@ def _share_text_tokenizer(system: System) -> None:
     """Give the text-side experts that carry no tokenizer of their own (tiny experts built from
     a config) the text tokenizer, so the layout's special tokens get one id in both."""
     text = system.tokenizers.get("text")
+    node = (system.cfg.get("tokenizers") or {}).get("text")
+    if text is None and node is not None:  # built for the ids even when tokenizers were not asked
+        text = instantiate_plugin("tokenizer", node, "tokenizers.text", system)
     if text is None or system.layout is None:
         return
     hf = getattr(text, "hf", text)

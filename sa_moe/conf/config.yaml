@@ -31,14 +31,14 @@ model:
   experts: []            # expert names in route order (route id = index); set by the experiment
 
 experts: {}              # name -> expert/*.yaml
-modalities: {}           # name -> modality/*.yaml
+modalities: {}           # name -> modality/*.yaml: ModalitySpecs beyond the built-in ones
+encoders: {}             # name -> encoder/*.yaml (speech: the encoder; speech_frontend: fbank + encoder + adapter)
 tokenizers:              # name -> tokenizer/*.yaml
   text: ${size.text_tokenizer}
   image: ${size.image_tokenizer}
   action: ${size.action_tokenizer}
 # where image and FAST ids sit in the vision/action expert's vocabulary (sa_moe.runtime.parts)
 vocab: ${size.vocab}
-encoders: {}             # name -> encoder/*.yaml
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:

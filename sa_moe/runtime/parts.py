@@ -94,11 +94,11 @@ def parts_from_system(system: Any) -> DuplexParts:
             f"the built system has no {', '.join(missing)}; build the whole experiment "
             "(sa_moe.build.build(cfg) without parts=...)"
         )
-    speech = system.modalities.get("speech")
+    speech = system.encoders.get("speech_frontend")
     if speech is None:
         raise RuntimeSetupError(
-            "the experiment has no `speech` modality (modalities.speech); a duplex session "
-            "listens through the speech front end"
+            "the experiment has no speech front end (encoders.speech_frontend); a duplex "
+            "session listens through it: add `/encoder@encoders.speech_frontend: speech_frontend`"
         )
     tok = system.tokenizers
     text = tok.get("text")

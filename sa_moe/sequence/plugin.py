@@ -9,12 +9,13 @@ _WHERE = "sa_moe.sequence.modality"
 
 @hookimpl
 def sa_moe_register_modalities(register: Register) -> None:
-    """Register the image, text and action ``ModalitySpec``s.
-
-    ``speech`` is registered by ``sa_moe.plugins.speech.plugin`` (the speech expert), and a second
-    registration of the name would be a conflict for both plugins; its spec is
-    ``sa_moe.sequence.modality.SPEECH``.
-    """
+    """Register the built-in ``ModalitySpec``s (the modality kind holds specs; stream processors
+    such as the speech front end are encoders)."""
+    register(
+        "speech",
+        f"{_WHERE}:SPEECH",
+        description="speech input: encoder embeddings between <|speech_start|> and <|speech_end|>",
+    )
     register(
         "image",
         f"{_WHERE}:IMAGE",

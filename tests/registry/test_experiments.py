@@ -65,7 +65,7 @@ def test_every_shipped_experiment_has_expectations() -> None:
 
 def _two_block_forward(system) -> torch.Tensor:
     """Audio -> speech modality (fbank, encoder, adapter) -> 2-block sequence -> SA-MoE loss."""
-    layout, speech = system.layout, system.modalities["speech"]
+    layout, speech = system.layout, system.encoders["speech_frontend"]
     samples = speech.block.block_samples
     t = torch.arange(2 * samples) / 16000.0
     audio = 0.3 * torch.sin(2 * torch.pi * (200.0 + 300.0 * t) * t) + 0.01 * torch.randn(t.shape)
@@ -103,7 +103,7 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
     assert " ".join(s.expert for s in system.layout.segments) == segment_experts
     assert system.layout.prompt.expert == prompt_expert
     assert type(system.encoders["speech"]).__name__ == encoder
-    speech = system.modalities["speech"]
+    speech = system.encoders["speech_frontend"]
     assert speech.encoder is system.encoders["speech"]
     assert speech.expert is system.experts[system.layout.segment("speech_in").expert]
     assert speech.block.block_seconds == seconds
@@ -261,10 +261,10 @@ def test_unknown_build_part() -> None:
 
 
 def test_refs_name_what_was_built() -> None:
-    cfg = compose(["experiment=ellsa", "modalities.speech._refs_.encoder=encoders.speach"])
+    cfg = compose(["experiment=ellsa", "encoders.speech_frontend._refs_.encoder=encoders.speach"])
     with pytest.raises(BuildError) as info:
         build(cfg, parts=("model", "encoders", "modalities"))
     assert str(info.value).startswith(
-        "modalities.speech._refs_.encoder: 'encoders.speach' is not built (yet); refs name an "
+        "encoders.speech_frontend._refs_.encoder: 'encoders.speach' is not built (yet); refs name an "
         "object built earlier: experts.speech, experts.action, encoders.speech"
     )

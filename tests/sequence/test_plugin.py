@@ -10,6 +10,7 @@ def manager():
 
 
 def test_modalities_registered_through_the_hook(manager):
+    assert manager.lookup("modality", "speech") is modality.SPEECH
     assert manager.lookup("modality", "image") is modality.IMAGE
     assert manager.lookup("modality", "text") is modality.TEXT
     assert manager.lookup("modality", "action") is modality.ACTION

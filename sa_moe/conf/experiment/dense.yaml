@@ -5,14 +5,14 @@
 defaults:
   - /expert@experts.dense: speech_llm
   - /encoder@encoders.speech: mamba_streaming
-  - /modality@modalities.speech: speech
+  - /encoder@encoders.speech_frontend: speech_frontend
 
 name: dense
 model:
   experts: [dense]
 layout:
   variant: dense
-modalities:
-  speech:
+encoders:
+  speech_frontend:
     _refs_:
       expert: experts.dense

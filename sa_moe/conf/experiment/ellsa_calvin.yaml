@@ -6,7 +6,7 @@ defaults:
   - /expert@experts.speech: speech_llm
   - /expert@experts.action: univla_calvin
   - /encoder@encoders.speech: causal_transformer
-  - /modality@modalities.speech: speech
+  - /encoder@encoders.speech_frontend: speech_frontend
   - override /env: playtable
 
 name: ellsa_calvin

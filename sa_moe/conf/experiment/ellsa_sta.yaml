@@ -6,7 +6,7 @@ defaults:
   - /expert@experts.text: speech_llm
   - /expert@experts.action: univla_libero
   - /encoder@encoders.speech: mamba_streaming
-  - /modality@modalities.speech: speech
+  - /encoder@encoders.speech_frontend: speech_frontend
 
 name: ellsa_sta
 model:

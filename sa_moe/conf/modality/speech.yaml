@@ -1,11 +1,2 @@
-# Speech in: 16 kHz audio -> log-mel -> the streaming encoder (encoders.speech) -> frame-concat
-# MLP adapter into the speech expert's width; embeddings per block = the layout's speech budget.
+# The built-in `speech` ModalitySpec (sa_moe.sequence.modality): content kind, boundary tokens, role.
 _plugin_: speech
-_refs_:
-  encoder: encoders.speech
-  expert: experts.speech
-block:
-  _target_: sa_moe.experts.speech.SpeechBlockSpec
-  block_seconds: ${layout.block_seconds}
-  embeddings_per_block: ${layout.segments[0].budget}
-freeze_encoder: true

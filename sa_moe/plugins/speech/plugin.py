@@ -1,4 +1,5 @@
-"""Registers the speech plugins: the `espeak` synthesizer and the two streaming encoders."""
+"""Registers the speech plugins: the `espeak` synthesizer, the two streaming encoders and the
+speech front end that wraps one of them (fbank + encoder + adapter into the expert width)."""
 
 from __future__ import annotations
 
@@ -6,16 +7,12 @@ from sa_moe.registry import hookimpl
 
 
 @hookimpl
-def sa_moe_register_modalities(register):  # noqa: D103
+def sa_moe_register_encoders(register):  # noqa: D103
     register(
-        "speech",
+        "speech_frontend",
         "sa_moe.experts.speech:SpeechExpert",
         description="16 kHz speech in: log-mel -> streaming encoder -> frame-concat MLP adapter",
     )
-
-
-@hookimpl
-def sa_moe_register_encoders(register):  # noqa: D103
     register(
         "mamba_streaming",
         "sa_moe.plugins.speech.mamba:build_mamba_encoder",

@@ -15,7 +15,7 @@ def test_registered_under_the_configured_names():
     assert lookup("encoder", "mamba_streaming") is build_mamba_encoder
     assert lookup("encoder", "causal_transformer") is build_causal_transformer_encoder
     assert lookup("synthesizer", "espeak") is EspeakSynthesizer
-    assert lookup("modality", "speech") is SpeechExpert
+    assert lookup("encoder", "speech_frontend") is SpeechExpert
 
 
 def test_encoder_swap_by_name_gives_the_same_block_interface():

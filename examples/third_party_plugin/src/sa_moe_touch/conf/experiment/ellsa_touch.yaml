@@ -7,7 +7,7 @@ defaults:
   - /expert@experts.touch: touch_llm
   - /encoder@encoders.speech: mamba_streaming
   - /encoder@encoders.touch: force_mlp
-  - /modality@modalities.speech: speech
+  - /encoder@encoders.speech_frontend: speech_frontend
   - /modality@modalities.touch: touch
   - override /layout: ellsa_touch_1s
 
