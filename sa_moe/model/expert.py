@@ -100,6 +100,8 @@ class Expert(nn.Module):
         # The decoder's modules are reached through properties (not registered twice), so the
         # state dict stays exactly the HF model's under `hf_model.`.
         self.added_tokens: dict[str, int] = {}
+        #: vocabulary rows of the checkpoint itself (rows past it were added by add_special_tokens)
+        self.base_vocab_size = self.vocab_size
 
     @property
     def decoder(self) -> nn.Module:

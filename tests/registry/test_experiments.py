@@ -134,7 +134,7 @@ def test_block048_budgets() -> None:
 
 
 def _base_weights(expert) -> dict[str, torch.Tensor]:
-    n = expert.vocab_size - len(expert.added_tokens)
+    n = expert.base_vocab_size
     sd = expert.hf_model.state_dict()
     return {k: (v[:n] if v.shape[0] == expert.vocab_size else v) for k, v in sd.items()}
 
