@@ -17,7 +17,7 @@ until the user speaks again, and emits dummy actions in speech-only mode.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -60,7 +60,8 @@ class ItemOutput:
     positions (for a speech synthesizer); action_ids: generated ids of the action segment;
     actions: [T, D] actions to execute (un-normalised), or None when the arm holds; acting: the
     model emitted a real (non-dummy) action chunk; cancelled: the arm is held after "Action
-    Cancelled"; problems: malformed-output notes (missing <eot>, out-of-range ids...).
+    Cancelled"; problems: malformed-output notes (missing <eot>, out-of-range ids...); audio: what
+    the session's ``synthesizer`` made of the words (None when silent or without one).
     """
 
     text: str
@@ -73,6 +74,7 @@ class ItemOutput:
     acting: bool
     cancelled: bool
     problems: list[str]
+    audio: np.ndarray | None = None
 
 
 @dataclass
@@ -105,6 +107,9 @@ class DuplexSession:
     (whole context rebuilt each block; batch size 1). task: the system prompt (``default``,
     ``asr``, ``qa``, ``vqa``). temperature 0 = greedy. constrain_actions: restrict action
     decoding to FAST ids + ``<eoa>``. max_action_tokens: FAST ids decoded per block at most.
+    synthesizer: the speech-output hook, ``(words, hidden [n_words, hidden]) -> waveform``, called
+    for every block that says something (stage 3 connects a trained synthesizer here; the
+    hidden states are the speech expert's last-layer states at the word positions).
     """
 
     def __init__(
@@ -121,6 +126,7 @@ class DuplexSession:
         apply_history: bool = True,
         cancel_phrase: str = CANCEL_PHRASE,
         speech_threshold: float = 0.02,
+        synthesizer: Callable[[str, torch.Tensor], np.ndarray] | None = None,
     ) -> None:
         if backend not in ("incremental", "reprefill"):
             raise RuntimeSetupError(
@@ -136,6 +142,7 @@ class DuplexSession:
         self.max_action_tokens = max_action_tokens
         self.cancel_phrase = cancel_phrase.lower()
         self.speech_threshold = speech_threshold
+        self.synthesizer = synthesizer
         lay = parts.layout
         self.layout = lay
         self.speech_only = lay.mode == "speech_only"
@@ -528,6 +535,7 @@ class DuplexSession:
                     acting=act is not None,
                     cancelled=self.cancelled[i],
                     problems=problems,
+                    audio=self.synthesizer(said, hidden) if said and self.synthesizer else None,
                 )
             )
         return items

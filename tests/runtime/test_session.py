@@ -156,3 +156,23 @@ def test_barge_in_action_cancelled_stops_the_arm_until_the_user_speaks_again(fas
     # without the cancel phrase the same model acts
     s2 = DuplexSession(parts, max_action_tokens=12, cancel_phrase="something else")
     assert any(s2.step(inp).items[0].acting for inp in blocks(3))
+
+
+def test_synthesizer_hook_gets_the_words_and_their_hidden_states(fast_tok):
+    from sa_moe.plugins.speech.tts import EspeakSynthesizer
+
+    parts = make_parts(fast_tok)
+    _always_cancel(parts)
+    tts = EspeakSynthesizer(cache=False)
+    calls = []
+
+    def speak(words, hidden):
+        calls.append((words, tuple(hidden.shape)))
+        return tts.synthesize(words, seed=0)
+
+    s = DuplexSession(parts, max_action_tokens=4, synthesizer=speak)
+    it = s.step(next(blocks(1))).items[0]
+    n_words = len(parts.text_tokenizer.encode("Action Cancelled"))
+    assert calls == [("Action Cancelled", (n_words, 64))]
+    assert it.audio is not None and it.audio.ndim == 1 and len(it.audio) > 8000  # > 0.5 s at 16 kHz
+    assert torch.count_nonzero(it.hidden.abs().sum(1)) == n_words  # every word has its state
