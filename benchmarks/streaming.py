@@ -218,9 +218,6 @@ class _Meta:
         self.segment = h[2][0, 0]
         self.block = torch.tensor(h[5])
 
-    def __bool__(self):  # pragma: no cover
-        return True
-
 
 def main() -> None:
     ap = argparse.ArgumentParser()

@@ -35,14 +35,6 @@ class SAMoEOutput:
     loss: torch.Tensor | None = None
     shape: tuple[int, int] = field(default=(0, 0))
 
-    def logits_at(self, b: int, t: int, expert: int) -> torch.Tensor:
-        """Logits [vocab_e] of position (b, t), which must be routed to ``expert``."""
-        flat = b * self.shape[1] + t
-        hit = (self.index[expert] == flat).nonzero()
-        if hit.numel() == 0:
-            raise IndexError(f"position ({b}, {t}) is not routed to expert {expert}")
-        return self.logits[expert][hit[0, 0]]
-
 
 class SAMoE(nn.Module):
     """Experts of one attention geometry joined by a shared attention at every layer.

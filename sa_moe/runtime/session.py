@@ -220,7 +220,6 @@ class DuplexSession:
         # 2 = new speech under way; its end releases the arm
         self.resume_stage = [0] * b
         self.generator = torch.Generator().manual_seed(self.seed)
-        self.history: list[BlockOutput] = []
 
     # ---- one block --------------------------------------------------------------------------
     @torch.no_grad()
@@ -257,7 +256,6 @@ class DuplexSession:
                 self.cache.evict(lambda m: self.policy.keep_rows(m, self.block + 1))
         items = self._finish(events, audio, text, actions)
         out = BlockOutput(self.block, items, clock.seconds, self.layout.block_seconds)
-        self.history.append(out)
         self.block += 1
         return out
 
@@ -292,7 +290,7 @@ class DuplexSession:
     def _block_batch(self, events: list[BlockEvents]) -> dict[str, torch.Tensor]:
         """Rows of this block up to <bot> for every item, stacked; pending rows of the previous
         block (its <eoa>) come first."""
-        prompt = self.p.prompt_ids(self.task) if self.block == 0 and self.layout.prompt else None
+        prompt = self._prompt_ids() if self.block == 0 else None
         parts = []
         for i, ev in enumerate(events):
             start = int(self.cache.next_position[i]) + len(self.pending)
@@ -334,7 +332,7 @@ class DuplexSession:
 
     def _prefill_reprefill(self, events: list[BlockEvents]) -> torch.Tensor:
         self.events[0].append(events[0])
-        tl = EpisodeTimeline(blocks=list(self.events[0]), prompt_ids=self._prompt_for_timeline())
+        tl = EpisodeTimeline(blocks=list(self.events[0]), prompt_ids=self._prompt_ids())
         batch = self.builder.build(tl, upto_block=self.block, prefix_of=self.text_seg.name)
         self.cache = self.p.model.new_cache(1)
         blk = batch.block_ids.clamp(min=-1)
@@ -344,10 +342,9 @@ class DuplexSession:
         self.cache.next_position[:] = int(batch.position_ids[0, -1]) + 1
         return self._last_logits(out, batch.expert_ids, self.e_text)
 
-    def _prompt_for_timeline(self) -> tuple[int, ...] | None:
-        if self.layout.prompt is None:
-            return None
-        return tuple(self.p.prompt_ids(self.task))
+    def _prompt_ids(self) -> list[int] | None:
+        """The system prompt's ids, or None when the layout has no prompt segment."""
+        return None if self.layout.prompt is None else self.p.prompt_ids(self.task)
 
     @staticmethod
     def _last_logits(out: Any, route: torch.Tensor, expert: int) -> torch.Tensor:
@@ -408,7 +405,6 @@ class DuplexSession:
             else:
                 problems[i].append(f"missing <eot> after {len(g)} text ids: <eot> forced")
                 tail.append([last, self.eot])
-        live = torch.ones(b, dtype=torch.bool)
         two = [t for t in tail if len(t) == 2]
         hidden = res.hidden
         if two:  # feed the first of two closing ids (others padded)
@@ -421,13 +417,7 @@ class DuplexSession:
         text_ids = []
         for g, t in zip(gen, tail, strict=True):
             text_ids.append(g[:-1] + t)  # g's last id is the first of the closing ids
-        return {
-            "ids": text_ids,
-            "hidden": hidden,
-            "lengths": res.lengths,
-            "problems": problems,
-            "live": live,
-        }
+        return {"ids": text_ids, "hidden": hidden, "problems": problems}
 
     def _decode_actions(self, text: dict[str, Any]) -> dict[str, Any]:
         b = self._batch
@@ -493,7 +483,7 @@ class DuplexSession:
             problems = text["problems"][i] + actions["problems"][i] + list(parse.problems)
             n_words = len(words)
             hidden = text["hidden"][i, :n_words]
-            # history for the re-prefill backend (and the record)
+            # the re-prefill backend rebuilds its context from these events
             ev = events[i]
             ev.text_ids = tuple(words)
             ev.silence = t_ids[-2] == self.silence if len(t_ids) >= 2 else True
@@ -501,8 +491,6 @@ class DuplexSession:
                 ev.silence = True
             fast_like = a_ids[:-1]
             ev.action_ids = None if self.speech_only else tuple(fast_like)
-            if self.backend == "incremental":
-                self.events[i].append(ev)
             # behaviours: a newly said cancel phrase holds the arm until the user has spoken again
             before = self._cancel_count(self.answer[i])
             self.answer[i] = (self.answer[i] + " " + said).strip() if said else self.answer[i]
