@@ -10,14 +10,6 @@ prints per-stage latency, p50/p90 per block for each, and last ``realtime_factor
 
 from __future__ import annotations
 
-import os
-import sys
-
-# benchmarks/tokenizers.py would shadow the `tokenizers` package for scripts run from this folder
-sys.path[:] = [
-    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
-]
-
 import argparse
 
 import numpy as np

@@ -10,14 +10,6 @@ Prints ``samoe_over_dense`` / ``reference_over_dense`` ratios; last line ``name:
 
 from __future__ import annotations
 
-import os
-import sys
-
-# benchmarks/tokenizers.py would shadow the `tokenizers` package for scripts run from this folder
-sys.path[:] = [
-    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
-]
-
 import argparse
 import statistics
 import time

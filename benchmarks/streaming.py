@@ -16,14 +16,6 @@ Prints per-block latency at blocks 10, 30, 60, cache memory, and last
 
 from __future__ import annotations
 
-import os
-import sys
-
-# benchmarks/tokenizers.py would shadow the `tokenizers` package for scripts run from this folder
-sys.path[:] = [
-    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
-]
-
 import argparse
 import statistics
 import time

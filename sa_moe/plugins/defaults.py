@@ -284,7 +284,7 @@ tokenizer `default_fast`).
 Fitted on {r.train_chunks} sliding 10-step windows (stride 1) of {r.train_episodes} scripted
 `TabletopEnv` episodes: every suite and task, initial states
 {FAST_TRAIN_SEEDS.start}..{FAST_TRAIN_SEEDS.stop - 1}, `record(action_repeat=2)` (the 20 Hz
-control held for 2 steps: 10 Hz actions, as in benchmarks/tokenizers.py). Held out:
+control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held out:
 {r.eval_chunks} windows of {r.eval_episodes} episodes with initial states
 {FAST_EVAL_SEEDS.start}..{FAST_EVAL_SEEDS.stop - 1}.
 

@@ -434,10 +434,22 @@ def test_renders_headless_even_if_mujoco_was_imported_first():
 
 
 def test_missing_osmesa_is_a_clear_error():
+    """MUJOCO_GL=osmesa without libOSMesa: a clear EnvError naming the backend and the fix.
+
+    mujoco 3.x fails when it is imported, 4.x when the renderer is created; the test asserts the
+    error a user sees, whichever of the two moments the installed mujoco reports it at.
+    """
     import ctypes.util
 
     if ctypes.util.find_library("OSMesa"):
         pytest.skip("OSMesa is installed here")
-    r = _run("from sa_moe.plugins.envs.tabletop import TabletopEnv", MUJOCO_GL="osmesa")
+    r = _run(
+        "from sa_moe.plugins.envs.tabletop import TabletopEnv\n"
+        "TabletopEnv(suite='goal', task=0, image_size=32)\n",
+        MUJOCO_GL="osmesa",
+    )
     assert r.returncode != 0
-    assert "MUJOCO_GL='osmesa'" in r.stderr and "apt-get install libosmesa6" in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("sa_moe.plugins.envs.base.EnvError: tabletop:"), last
+    assert "osmesa" in last.lower() and "apt-get install libosmesa6" in last
+    assert "image_size=None" in last or "unset MUJOCO_GL" in last

@@ -6,17 +6,10 @@ quantile-normalised), evaluated on held-out initial states: tokens per chunk, co
 synthetic chunks for comparison. VQ: encode images/s at 64 and 128 px for our VQ-VAE (default
 config) and for Emu3's VQ-VAE at its full-size config (random weights; speed only).
 
-    .venv/bin/python benchmarks/tokenizers.py [--quick]
+    .venv/bin/python benchmarks/codec_speed.py [--quick]
 """
 
 from __future__ import annotations
-
-import sys
-from pathlib import Path
-
-# Run as a script, this file's directory comes first on sys.path and this file would shadow the
-# `tokenizers` package that the FAST tokenizer imports: drop that entry before importing.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import argparse  # noqa: E402
 import time  # noqa: E402
