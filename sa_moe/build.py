@@ -14,8 +14,8 @@ Config conventions (see ``docs/plugins.md``):
   the same model"). An expert node with ``_plugin_`` is built by a registered expert builder
   called as ``builder(name, context, **params)`` with an ``ExpertContext``.
 - ``_refs_: {param: part.name}`` passes an object built earlier as a parameter, e.g.
-  ``_refs_: {encoder: encoders.speech, expert: experts.speech}``. Build order: experts, layout,
-  tokenizers, encoders, modalities, env.
+  ``_refs_: {encoder: encoders.speech, expert: experts.speech}``. Build order: experts,
+  tokenizers, encoders, modalities, layout (with the vocabulary), env.
 - ``${expert:NAME,ATTR}`` in a plugin node resolves, during ``build``, to an attribute of a built
   expert, e.g. ``expert_hidden: ${expert:speech,hidden_size}`` for an encoder adapter.
 """
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import contextvars
 import copy
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,14 +32,15 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from sa_moe.errors import SaMoeError
 from sa_moe.registry import get_plugin_manager
 
-PARTS = ("model", "layout", "tokenizers", "encoders", "modalities", "env")
+PARTS = ("model", "tokenizers", "encoders", "modalities", "layout", "env", "voice")
 PLUGIN_KEY, CALL_KEY, REFS_KEY = "_plugin_", "_call_", "_refs_"
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
-class BuildError(ValueError):
+class BuildError(SaMoeError, ValueError):
     """A composed config that cannot be turned into objects (names the key and the way out)."""
 
 
@@ -59,21 +60,145 @@ class ExpertContext:
 
 @dataclass
 class System:
-    """What ``build`` returns: the model and the parts named in the config.
+    """What ``build`` returns: the model and every part and id mapping the runtime needs.
 
-    experts: name -> ``sa_moe.model.Expert`` in route order (route id = position);
-    special_token_ids: the layout's special tokens per expert (``layout.attach``), if a layout.
+    experts: name -> ``sa_moe.model.Expert`` in route order (route id = position); token_ids: the
+    layout's special tokens per expert; modalities: modality name -> bound
+    ``sa_moe.modality.Modality``; fill_ids: segment -> ids of its fill value (the dummy action);
+    prompt_ids: task -> system prompt ids (when the layout has a prompt). ``cfg`` is kept for
+    records only: nothing downstream reads it.
     """
 
-    cfg: DictConfig
+    cfg: DictConfig | None = None
     experts: dict[str, Any] = field(default_factory=dict)
     model: Any = None
     layout: Any = None
-    special_token_ids: Any = None
+    token_ids: Any = None
     tokenizers: dict[str, Any] = field(default_factory=dict)
     encoders: dict[str, Any] = field(default_factory=dict)
     modalities: dict[str, Any] = field(default_factory=dict)
     env: Any = None
+    fill_ids: dict[str, list[int]] = field(default_factory=dict)
+    prompt_ids: dict[str, list[int]] = field(default_factory=dict)
+    voice: Any = None
+    speech_output: Any = None
+
+    def modality(self, segment: str) -> Any:
+        """The bound modality of ``segment`` (None when the config builds none for its kind)."""
+        return self.modalities.get(self.layout.segment(segment).modality)
+
+    def sequence_builder(self, **kwargs: Any) -> Any:
+        """A ``SequenceBuilder`` for this system's layout, ids and fills."""
+        from sa_moe.sequence import SequenceBuilder
+
+        return SequenceBuilder(self.layout, self.token_ids, fill_ids=self.fill_ids, **kwargs)
+
+    @classmethod
+    def assemble(
+        cls,
+        experts: Mapping[str, Any] | Sequence[Any],
+        layout: Any,
+        modalities: Mapping[str, Any] | Sequence[Any] = (),
+        *,
+        tokenizers: Mapping[str, Any] | None = None,
+        encoders: Mapping[str, Any] | None = None,
+        env: Any = None,
+        cfg: DictConfig | None = None,
+    ) -> System:
+        """Join built parts: the ``SAMoE``, the vocabulary (``attach_vocabulary``), the env.
+
+        experts: in route order (a mapping or objects with ``.name``); modalities: bound here
+        (a mapping by modality name, or instances, keyed by their ``spec.name``).
+        """
+        from sa_moe.model import SAMoE
+
+        if not isinstance(experts, Mapping):
+            experts = {e.name: e for e in experts}
+        if not isinstance(modalities, Mapping):
+            modalities = {m.spec.name: m for m in modalities}
+        mods = {m.spec.name: m for m in modalities.values()}
+        system = cls(
+            cfg=cfg,
+            experts=dict(experts),
+            layout=layout,
+            tokenizers=dict(tokenizers or {}),
+            encoders=dict(encoders or {}),
+            modalities=mods,
+            env=env,
+        )
+        system.model = SAMoE(list(system.experts.values()))
+        system.token_ids, system.fill_ids = attach_vocabulary(system.experts, layout, mods)
+        if env is not None:
+            for m in mods.values():
+                m.bind_env(env)
+        if layout.prompt is not None:
+            text = next((m for m in mods.values() if hasattr(m, "prompt_ids")), None)
+            if text is not None:
+                system.prompt_ids = {t: text.prompt_ids(t) for t in text.prompts}
+        return system
+
+
+def attach_vocabulary(
+    experts: Mapping[str, Any], layout: Any, modalities: Mapping[str, Any]
+) -> tuple[Any, dict[str, list[int]]]:
+    """All vocabulary surgery, in one documented order; returns (token ids, fill ids).
+
+    1. each modality's ``prepare``: the shared text tokenizer goes to the text-side experts that
+       have none (tiny experts), so a special token gets one id in both;
+    2. the layout's special tokens (boundary tokens, markers) are added to each expert
+       (``TimeBlockLayout.attach``: existing tokens keep their ids, new rows are appended);
+    3. each modality's ``bind``: image ids at ``offset + code``, FAST ids at ``last_id - f``, the
+       dummy action's ids, the allowed-id sets;
+    4. the ranges of every expert are proven disjoint and inside its vocabulary (text, special,
+       image, FAST, a plugin's), or ``BuildError`` names the overlapping ranges.
+    """
+    from sa_moe.modality import BindContext
+
+    by_modality: dict[str, list[Any]] = {}
+    for seg in layout.all_segments:
+        by_modality.setdefault(seg.modality, []).append(seg)
+    contexts = {
+        name: BindContext(layout, tuple(by_modality.get(m.spec.name, ())), experts)
+        for name, m in modalities.items()
+    }
+    for name, m in modalities.items():
+        m.prepare(contexts[name])
+    token_ids = layout.attach(experts)
+    for name, m in modalities.items():
+        contexts[name].token_ids = token_ids
+        m.bind(contexts[name])
+    ranges: dict[str, list[tuple[int, int, str]]] = {e: [] for e in experts}
+    for expert in layout.experts:
+        for tok, i in token_ids.ids(expert).items():
+            ranges[expert].append((i, i, f"special {tok}"))
+    for m in modalities.values():
+        for expert, rs in m.id_ranges().items():
+            ranges[expert].extend(rs)
+    for expert, rs in ranges.items():
+        vocab = experts[expert].vocab_size
+        for lo, hi, what in rs:
+            if lo < 0 or hi >= vocab:
+                raise BuildError(
+                    f"expert {expert!r}: {what} ids [{lo}, {hi}] fall outside its vocabulary of "
+                    f"{vocab}; move the range (vocab.image_offset / vocab.fast_last_id) or grow "
+                    "the expert's vocab_size"
+                )
+        rs = sorted(set(rs))
+        for (lo1, hi1, w1), (lo2, hi2, w2) in zip(rs, rs[1:]):
+            if lo2 <= hi1 and (w1, lo1, hi1) != (w2, lo2, hi2):
+                raise BuildError(
+                    f"expert {expert!r}: {w1} ids [{lo1}, {hi1}] overlap {w2} ids [{lo2}, {hi2}]; "
+                    "each id means one thing: move a range (vocab.image_offset, "
+                    "vocab.fast_last_id) or grow the expert's vocab_size"
+                )
+    fill_ids: dict[str, list[int]] = {}
+    for seg in layout.segments:
+        if seg.fill == "dummy_action":
+            m = modalities.get(seg.modality)
+            ids = m.fill_ids(seg) if m is not None else None
+            if ids is not None:
+                fill_ids[seg.name] = list(ids)
+    return token_ids, fill_ids
 
 
 # ---------------------------------------------------------------------------- ${expert:...}
@@ -155,7 +280,7 @@ def instantiate_plugin(
 def _resolve_ref(built: System | None, ref: str, where: str) -> Any:
     part, _, name = ref.partition(".")
     groups = ("experts", "tokenizers", "encoders", "modalities")
-    if built is not None and part in ("layout", "model", "special_token_ids") and not name:
+    if built is not None and part in ("layout", "model", "token_ids") and not name:
         obj = getattr(built, part)
         if obj is not None:
             return obj
@@ -165,7 +290,7 @@ def _resolve_ref(built: System | None, ref: str, where: str) -> Any:
     raise BuildError(
         f"{where}: {ref!r} is not built (yet); refs name an object built earlier: "
         f"{', '.join(have) or 'nothing built'} (order: experts, layout, tokenizers, encoders, "
-        "modalities, env)"
+        "layout, env)"
     )
 
 
@@ -285,8 +410,21 @@ def build_experts(cfg: DictConfig) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- the rest
+def _registered_spec(name: str) -> Any:
+    """The ``ModalitySpec`` of the registered modality ``name``."""
+    target = get_plugin_manager().lookup("modality", name)
+    spec = getattr(target, "spec", None)
+    if spec is None:
+        raise BuildError(
+            f"modality {name!r} ({target!r}) has no `spec` (a ModalitySpec); a modality plugin is a "
+            "sa_moe.modality.Modality subclass with a class attribute spec = ModalitySpec(...)"
+        )
+    return spec
+
+
 def build_layout(cfg: DictConfig, experts: Collection[str]) -> Any:
-    """The ``TimeBlockLayout`` of ``cfg.layout`` whose expert order must equal ``experts``."""
+    """The ``TimeBlockLayout`` of ``cfg.layout`` (modalities resolved through the registry) whose
+    expert order must equal ``experts``."""
     from sa_moe.sequence.layout import TimeBlockLayout
 
     node = cfg.layout
@@ -295,7 +433,7 @@ def build_layout(cfg: DictConfig, experts: Collection[str]) -> Any:
 
         layout = instantiate(node)
     else:
-        layout = TimeBlockLayout.from_config(node)
+        layout = TimeBlockLayout.from_config(node, specs=_registered_spec)
     if list(layout.experts) != list(experts):
         raise BuildError(
             f"layout {layout.name!r} routes to experts {list(layout.experts)} but "
@@ -313,33 +451,12 @@ def _plugin_group(system: System, key: str, kind: str) -> dict[str, Any]:
     return out
 
 
-def _share_text_tokenizer(system: System) -> None:
-    """Give the text-side experts that carry no tokenizer of their own (tiny experts built from
-    a config) the text tokenizer, so the layout's special tokens get one id in both."""
-    text = system.tokenizers.get("text")
-    node = (system.cfg.get("tokenizers") or {}).get("text")
-    if text is None and node is not None:  # built for the ids even when tokenizers were not asked
-        text = instantiate_plugin("tokenizer", node, "tokenizers.text", system)
-    if text is None or system.layout is None:
-        return
-    hf = getattr(text, "hf", text)
-    for seg in system.layout.all_segments:
-        if seg.modality in ("text", "prompt"):
-            expert = system.experts.get(seg.expert)
-            if expert is not None and expert.tokenizer is None:
-                if len(hf) > expert.vocab_size:
-                    raise BuildError(
-                        f"the text tokenizer has {len(hf)} ids but expert {seg.expert!r} only "
-                        f"{expert.vocab_size}; raise its vocab_size in the size config"
-                    )
-                expert.tokenizer = hf
-
-
 def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
-    """Turn a composed config (``sa_moe.conf.compose([...])``) into objects.
+    """Turn a composed config (``sa_moe.conf.compose([...])``) into a ``System``.
 
-    parts: which of ``PARTS`` to build (default: all that the config names). "model" builds the
-    experts and the ``SAMoE``; "layout" also adds the layout's special tokens to the experts.
+    parts: which of ``PARTS`` to build (default: all that the config names). Order: experts,
+    tokenizers, encoders, modalities, layout (+ the vocabulary, ``attach_vocabulary``), env (+ the
+    modalities bound to it).
     """
     wanted = set(PARTS if parts is None else parts)
     unknown = wanted - set(PARTS)
@@ -347,27 +464,56 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
         raise BuildError(f"build(parts=...): unknown part(s) {sorted(unknown)}; parts: {PARTS}")
     system = System(cfg=cfg)
     if "model" in wanted or "layout" in wanted:
-        from sa_moe.model import SAMoE
-
         system.experts = build_experts(cfg)
-        system.model = SAMoE(list(system.experts.values()))
     token = _BUILDING.set(system.experts)
     try:
-        if "tokenizers" in wanted:
+        if wanted & {"tokenizers", "modalities"}:
             _plugin_group(system, "tokenizers", "tokenizer")
-        if "layout" in wanted and cfg.get("layout") is not None:
-            system.layout = build_layout(cfg, list(system.experts))
-            _share_text_tokenizer(system)
-            system.special_token_ids = system.layout.attach(system.experts)
-        if "encoders" in wanted:
+        if wanted & {"encoders", "modalities"}:
             _plugin_group(system, "encoders", "encoder")
         if "modalities" in wanted:
             _plugin_group(system, "modalities", "modality")
+            system.modalities = {_spec_name(n, m): m for n, m in system.modalities.items()}
+        env = None
         if "env" in wanted and cfg.get("env") is not None:
-            system.env = instantiate_plugin("env", cfg.env, "env", system)
+            env = instantiate_plugin("env", cfg.env, "env", system)
+        if "layout" in wanted and cfg.get("layout") is not None and system.experts:
+            layout = build_layout(cfg, list(system.experts))
+            system = System.assemble(
+                system.experts,
+                layout,
+                system.modalities,
+                tokenizers=system.tokenizers,
+                encoders=system.encoders,
+                env=env,
+                cfg=cfg,
+            )
+        else:
+            if system.experts:
+                from sa_moe.model import SAMoE
+
+                system.model = SAMoE(list(system.experts.values()))
+            system.env = env
+        if "voice" in wanted:
+            if cfg.get("voice") is not None:
+                system.voice = instantiate_plugin("voice", cfg.voice, "voice", system)
+            if cfg.get("speech_output") is not None:
+                system.speech_output = instantiate_plugin(
+                    "speech_output", cfg.speech_output, "speech_output", system
+                )
     finally:
         _BUILDING.reset(token)
     return system
+
+
+def _spec_name(key: str, modality: Any) -> str:
+    spec = getattr(modality, "spec", None)
+    if spec is None:
+        raise BuildError(
+            f"modalities.{key}: built {type(modality).__name__}, which is not a modality (no "
+            "`spec`); a modality plugin subclasses sa_moe.modality.Modality"
+        )
+    return spec.name
 
 
 def parameter_counts(system: System) -> Mapping[str, int]:

@@ -180,7 +180,7 @@ def show_config(cfg: DictConfig) -> None:
 
 def run(cfg: DictConfig) -> None:
     """``sa-moe run experiment=ellsa env=tabletop``: a duplex session against a simulator."""
-    from sa_moe.runtime.app import run_command
+    from sa_moe.commands.run import run_command
 
     run_command(cfg, _console())
 

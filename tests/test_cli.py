@@ -89,7 +89,7 @@ def test_describe_prints_experts_geometry_and_routing(capsys) -> None:
     assert parts[("encoder", "speech")][0] == "MambaStreamingEncoder"
     # the speech adapter: Linear(32 * 5 -> 64) + Linear(64 -> 64), its LLM and encoder not recounted
     assert parts[("encoder", "speech_frontend")] == (
-        "SpeechExpert",
+        "SpeechFrontEnd",
         f"{160 * 64 + 64 + 64 * 64 + 64:,}",
     )
 

@@ -12,6 +12,10 @@ defaults:
   - layout: ellsa_1s
   - train: stage2
   - env: tabletop
+  - modality@modalities.speech: speech
+  - modality@modalities.image: image
+  - modality@modalities.text: text
+  - modality@modalities.action: action
   - experiment: null
 
 # which experiment was composed (each experiment sets it)
@@ -31,14 +35,22 @@ model:
   experts: []            # expert names in route order (route id = index); set by the experiment
 
 experts: {}              # name -> expert/*.yaml
-modalities: {}           # name -> modality/*.yaml: ModalitySpecs beyond the built-in ones
+modalities: {}           # modality name -> modality/*.yaml (speech, image, text, action by default)
 encoders: {}             # name -> encoder/*.yaml (speech: the encoder; speech_frontend: fbank + encoder + adapter)
 tokenizers:              # name -> tokenizer/*.yaml
   text: ${size.text_tokenizer}
   image: ${size.image_tokenizer}
   action: ${size.action_tokenizer}
-# where image and FAST ids sit in the vision/action expert's vocabulary (sa_moe.runtime.parts)
+# where image and FAST ids sit in the vision/action expert's vocabulary (read by the image and
+# action modalities; sa_moe.build proves all ranges of each expert disjoint)
 vocab: ${size.vocab}
+
+# the user's voice (text -> speech, for spoken scripts and data) and the model's own voice
+# (`speech_output`: hidden states -> waveform per block; null until a synthesizer is trained)
+voice:
+  _plugin_: espeak
+speech_output: null
+out: null                # where a command writes (run: default runs/run/<experiment>-<time>)
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:
@@ -53,7 +65,7 @@ run:
   actions_per_second: 10   # 10 actions per 1 s block; each held for control_hz / 10 env steps
   pace: false              # sleep so each block takes its real duration
   progress: true
-  out_dir: null            # default runs/<experiment>-<time>
+  out_dir: null            # alias of `out`
 
 hydra:
   job:

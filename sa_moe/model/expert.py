@@ -11,6 +11,8 @@ import torch
 from torch import nn
 from transformers import AutoConfig, AutoModelForCausalLM, PretrainedConfig, PreTrainedModel
 
+from sa_moe.errors import SaMoeError
+
 _LAYER_PARTS = (
     "self_attn.q_proj",
     "self_attn.k_proj",
@@ -22,7 +24,7 @@ _LAYER_PARTS = (
 )
 
 
-class UnsupportedExpertError(TypeError):
+class UnsupportedExpertError(SaMoeError, TypeError):
     """The HF model lacks a piece SA-MoE needs (e.g. a decoder layer without ``self_attn.q_proj``)."""
 
 

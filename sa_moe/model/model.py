@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sa_moe.errors import SaMoeError
+
 from .attention import Routing, joint_layer
 from .cache import UnifiedKVCache
 from .expert import Expert, Geometry
@@ -16,7 +18,7 @@ from .expert import Expert, Geometry
 IGNORE_INDEX = -100
 
 
-class ExpertGeometryError(ValueError):
+class ExpertGeometryError(SaMoeError, ValueError):
     """Experts whose attention geometry differs cannot share one attention."""
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
+from sa_moe.errors import SaMoeError
 
-class PluginError(Exception):
+
+class PluginError(SaMoeError):
     """Base class of every registry error."""
 
 

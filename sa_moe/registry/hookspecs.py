@@ -50,7 +50,8 @@ class Register(Protocol):
 
 @hookspec
 def sa_moe_register_modalities(register: Register) -> None:
-    """Register modalities (a stream kind: speech, vision, text, action, touch, ...)."""
+    """Register modalities: ``sa_moe.modality.Modality`` subclasses (their ``spec`` is the
+    segment kind: boundary tokens, unit, ids or embeddings), built from ``modalities.<name>``."""
 
 
 @hookspec
@@ -72,8 +73,15 @@ def sa_moe_register_experts(register: Register) -> None:
 
 
 @hookspec
-def sa_moe_register_synthesizers(register: Register) -> None:
-    """Register speech synthesizers (expert hidden states / text -> audio)."""
+def sa_moe_register_voices(register: Register) -> None:
+    """Register voices: text -> the user's speech, for data and spoken scripts
+    (``synthesize(text, seed) -> float32 [samples]`` at ``sample_rate``; espeak-ng built in)."""
+
+
+@hookspec
+def sa_moe_register_speech_outputs(register: Register) -> None:
+    """Register speech outputs: the model's own voice, streaming
+    (``start(batch) / step(hidden [N, d], text_ids) -> waveform chunk / reset``)."""
 
 
 @hookspec
@@ -97,7 +105,8 @@ KIND_HOOKS: dict[str, str] = {
     "tokenizer": "sa_moe_register_tokenizers",
     "encoder": "sa_moe_register_encoders",
     "expert": "sa_moe_register_experts",
-    "synthesizer": "sa_moe_register_synthesizers",
+    "voice": "sa_moe_register_voices",
+    "speech_output": "sa_moe_register_speech_outputs",
     "env": "sa_moe_register_envs",
     "task": "sa_moe_register_tasks",
 }

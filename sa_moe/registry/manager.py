@@ -26,22 +26,20 @@ from sa_moe.registry.errors import (
     DuplicatePluginError,
     InvalidRegistrationError,
     PluginError,
+    PluginLoadError,
     UnknownPluginError,
     did_you_mean,
 )
 from sa_moe.registry.registry import Entry, Registry
 
-#: First-party plugin modules, loaded as default plugins. A module that does not exist (as a file)
-#: is skipped silently; one that exists and fails to import is reported like any broken plugin.
+#: First-party plugin modules, loaded as default plugins. A missing or broken one is an error
+#: (``PluginLoadError`` when the manager loads): built-ins are never skipped silently.
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "sa_moe.plugins.envs.plugin",
     "sa_moe.plugins.speech.plugin",
     "sa_moe.plugins.action.plugin",
     "sa_moe.plugins.vision.plugin",
     "sa_moe.plugins.text.plugin",
-    "sa_moe.plugins.synth.plugin",
-    "sa_moe.sequence.plugin",
-    "sa_moe.experts.plugin",
 )
 BUILTIN_PACKAGE = "sa-moe"
 #: plural spellings (as in the hook names) accepted for each kind: "envs" -> "env"
@@ -133,7 +131,11 @@ class PluginManager:
         self._loaded = True
         for module in self.builtins:
             if not _spec_exists(module):
-                continue
+                raise PluginLoadError(
+                    f"built-in plugin module {module!r} does not exist; the sa-moe install is "
+                    "incomplete (reinstall it: pip install -e .) or BUILTIN_PLUGINS names a "
+                    "module that was moved"
+                )
             try:
                 obj = importlib.import_module(module)
             except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the rest

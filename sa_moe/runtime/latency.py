@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-STAGES = ("encode", "prefill", "text_decode", "action_decode", "evict")
+STAGES = ("encode", "prefill", "decode", "evict")
 
 
 class StageClock:

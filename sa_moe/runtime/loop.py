@@ -18,17 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from sa_moe.plugins.envs.base import Env, check_env
+
 from .latency import LatencyReport
 from .session import BlockInput, DuplexSession
 
 SAMPLE_RATE = 16000
-#: LIBERO/CALVIN observation keys -> the layout's image segments
-CAMERA_SEGMENTS = {
-    "agentview_image": "image_front",
-    "robot0_eye_in_hand_image": "image_wrist",
-    "rgb_static": "image_front",
-    "rgb_gripper": "image_wrist",
-}
 
 
 @dataclass
@@ -101,7 +96,7 @@ def place_speech(
 
 def run_episode(
     session: DuplexSession,
-    env: Any,
+    env: Env,
     script: Sequence[Utterance],
     *,
     synthesize: Callable[[str, int], np.ndarray],
@@ -115,19 +110,24 @@ def run_episode(
     """Run one episode; returns the record and the front-camera frames (one per block).
 
     steps_per_action: simulator steps each model action is held for (tabletop at 20 Hz with 10
-    actions per second: 2). pace: sleep so that each block takes at least its duration.
+    actions per second: 2). pace: sleep so that each block takes at least its duration. The
+    observations the session's input segments read are passed on as the env names them; a series
+    observation (``session.series_keys``) is every step's readings of the previous block,
+    concatenated.
     """
+    check_env(env)
     block_s = session.layout.block_seconds
     n_blocks = int(np.ceil(seconds / block_s))
     audio, spans = place_speech(script, synthesize, n_blocks * block_s, seed)
     block_n = int(round(block_s * SAMPLE_RATE))
     obs, _ = env.reset(seed=seed)
+    series = session.series_keys
+    collected: dict[str, list[np.ndarray]] = {k: [np.asarray(obs[k])] for k in series if k in obs}
+    front = env.camera_keys.get("front")
+    hold_steps = max(1, round(block_s * float(env.control_hz) / steps_per_action))
     instruction = next((u.text for u in script if u.kind == "instruction"), "")
     rec = EpisodeRecord(
-        env=getattr(env, "name", type(env).__name__),
-        task=str(getattr(env, "task_name", "")),
-        instruction=instruction,
-        script=list(script),
+        env=env.name, task=env.task_name, instruction=instruction, script=list(script)
     )
     frames_out: list[np.ndarray] = []
     gripper = -1.0
@@ -138,20 +138,25 @@ def run_episode(
         for k in range(n_blocks):
             t0 = time.perf_counter()
             chunk = audio[k * block_n : (k + 1) * block_n]
-            frames = {seg: obs[key] for key, seg in CAMERA_SEGMENTS.items() if key in obs}
-            out = session.step(BlockInput(chunk, frames))
+            block_obs = dict(obs)
+            for key, parts in collected.items():
+                block_obs[key] = np.concatenate(parts, axis=0)
+            collected = {key: [] for key in collected}
+            out = session.step(BlockInput(chunk, block_obs))
             outputs.append(out)
             item = out.items[0]
             steps = 0
             success = False
             actions = item.actions
-            if actions is None:  # hold: no motion, gripper as it was
-                actions = np.zeros((session.action_seg.budget if session.action_seg else 10, 7))
+            if actions is None:  # hold: no motion, the gripper as it was (7-D delta convention)
+                actions = np.zeros((hold_steps, env.action_dim))
                 actions[:, -1] = gripper
             for a in actions:
                 gripper = float(a[-1])
                 for _ in range(steps_per_action):
                     obs, _, terminated, truncated, info = env.step(a)
+                    for key in collected:
+                        collected[key].append(np.asarray(obs[key]))
                     steps += 1
                     success = success or bool(info.get("success"))
                     if terminated or truncated:
@@ -159,8 +164,8 @@ def run_episode(
                 if success or terminated or truncated:
                     break
             rec.env_steps += steps
-            if "agentview_image" in obs or "rgb_static" in obs:
-                frames_out.append(np.asarray(obs.get("agentview_image", obs.get("rgb_static"))))
+            if front is not None and front in obs:
+                frames_out.append(np.asarray(obs[front]))
             t = k * block_s
             heard = [txt for (s, e, txt) in spans if s < t + block_s and e > t]
             rec.blocks.append(

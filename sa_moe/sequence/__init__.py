@@ -22,13 +22,13 @@ from sa_moe.sequence.layout import (
     layout_preset,
     prompt_segment,
 )
-from sa_moe.sequence.modality import BUILTIN_MODALITIES, ModalitySpec
+from sa_moe.sequence.modality import PRESET_SPECS, ModalitySpec
 from sa_moe.sequence.parser import BlockParse, BlockParser
 from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline, text_blocks
 from sa_moe.sequence.tokens import PAPER_NAMES, SpecialTokenError, SpecialTokenIds
 
 __all__ = [
-    "BUILTIN_MODALITIES",
+    "PRESET_SPECS",
     "DUMMY_ACTION",
     "EXPERT_VARIANTS",
     "IGNORE_INDEX",

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from sa_moe.errors import SaMoeError
 from sa_moe.sequence import tokens as tk
 from sa_moe.sequence.history import PROMPT_BLOCK, HistoryPolicy
 from sa_moe.sequence.layout import PROMPT_SEGMENT, Segment, TimeBlockLayout
@@ -36,7 +37,7 @@ PAD_SEGMENT = -1
 Span = tuple[int, int]
 
 
-class SequenceBuildError(ValueError):
+class SequenceBuildError(SaMoeError, ValueError):
     """A timeline that does not fit the layout (budget, missing content, unknown segment...)."""
 
 
@@ -296,7 +297,7 @@ class SequenceBuilder:
     ) -> None:
         layout = self.layout
         known = {s.name for s in layout.segments}
-        extra = (set(ev.images) | set(ev.extra)) - known
+        extra = set(ev.content) - known
         if extra:
             raise SequenceBuildError(
                 f"timeline {item} block {b}: content for unknown segment(s) {sorted(extra)}; "
@@ -311,48 +312,44 @@ class SequenceBuilder:
     def _content(
         self, seg: Segment, ev: BlockEvents, block: int, item: int
     ) -> list[int] | torch.Tensor | int:
-        """Content of one segment: ids (expert vocabulary, markers included), embeddings or a count."""
+        """Content of one segment: ids (expert vocabulary, markers resolved), embeddings or a count."""
         where = f"timeline {item} block {block} segment {seg.name!r}"
-        is_text = seg.modality == "text" and seg.name not in ev.extra
-        given: Any = None
-        if seg.name in ev.extra:
-            given = ev.extra[seg.name]
-        elif seg.content == "embeddings":
-            given = ev.speech if seg.modality == "speech" else None
-        elif seg.modality == "image":
-            given = ev.images.get(seg.name)
-        elif seg.modality == "action":
-            given = ev.action_ids
+        given = ev.content.get(seg.name)
         if not self.layout.is_active(seg):
-            if given is not None or (is_text and ev.text_ids):
+            if given is not None:
                 raise SequenceBuildError(
                     f"{where}: the segment is inactive in mode {self.layout.mode!r} and always "
                     f"holds its fill ({seg.fill}), but the timeline gives content; drop it or use "
                     "a layout in 'default' mode"
                 )
             return self._fill(seg, where)
-        if is_text:
-            ids = [int(i) + seg.id_offset for i in ev.text_ids]
-            if ev.silence:
-                ids.append(self.token_ids.id(seg.expert, tk.SILENCE))
-            return self._check_budget(seg, ids, where)
         if given is None:
             return self._fill(seg, where)
         if seg.content == "embeddings":
             if isinstance(given, torch.Tensor):
-                if given.ndim != 2:
-                    raise SequenceBuildError(
-                        f"{where}: embeddings must be [n, hidden], got {tuple(given.shape)}"
-                    )
                 self._check_budget(seg, range(given.shape[0]), where)
                 return given
-            if isinstance(given, int) and not isinstance(given, bool):
+            if isinstance(given, int):
                 self._check_budget(seg, range(given), where)
                 return given
             raise SequenceBuildError(
                 f"{where}: expected a [n, hidden] tensor or a count, got {type(given).__name__}"
             )
-        ids = [int(i) + seg.id_offset for i in given]
+        if isinstance(given, torch.Tensor | int):
+            raise SequenceBuildError(
+                f"{where}: segment holds token ids, got {type(given).__name__}; give a list of ids"
+            )
+        ids = []
+        for i in given:
+            if isinstance(i, str):
+                if i not in seg.markers:
+                    raise SequenceBuildError(
+                        f"{where}: {i!r} is not a marker of the segment (markers: "
+                        f"{list(seg.markers)}); give ids or one of its markers"
+                    )
+                ids.append(self.token_ids.id(seg.expert, i))
+            else:
+                ids.append(int(i) + seg.id_offset)
         return self._check_budget(seg, ids, where)
 
     def _fill(self, seg: Segment, where: str) -> list[int] | int:
@@ -363,9 +360,9 @@ class SequenceBuilder:
         if seg.fill == "dummy_action":
             if seg.name not in self.fill_ids:
                 raise SequenceBuildError(
-                    f"{where}: no action given and the fill is the dummy action {seg.fill_value}, "
-                    f"but the builder has no fill_ids[{seg.name!r}]; pass "
-                    "fill_ids={name: dummy_action_ids(...)} to SequenceBuilder"
+                    f"{where}: no content given and the fill is the segment's fill value "
+                    f"{seg.fill_value}, but the builder has no fill_ids[{seg.name!r}]; build it "
+                    "from a System (system.sequence_builder()) or pass fill_ids="
                 )
             return list(self.fill_ids[seg.name])
         raise SequenceBuildError(

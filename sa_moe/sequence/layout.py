@@ -16,12 +16,13 @@ it back.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
+from sa_moe.errors import SaMoeError
 from sa_moe.sequence import tokens as tk
-from sa_moe.sequence.modality import BUILTIN_MODALITIES, PROMPT
+from sa_moe.sequence.modality import PRESET_SPECS, PROMPT, ModalitySpec
 from sa_moe.sequence.tokens import SpecialTokenIds, SupportsSpecialTokens
 
 MODES: tuple[str, ...] = ("default", "speech_only")
@@ -66,7 +67,7 @@ EXPERT_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...]]] = {
 PROMPT_SEGMENT = "prompt"
 
 
-class LayoutError(ValueError):
+class LayoutError(SaMoeError, ValueError):
     """An inconsistent layout or a config that does not describe one."""
 
 
@@ -163,29 +164,53 @@ class Segment:
         return self.io == "output"
 
     @classmethod
-    def of(cls, name: str, modality: str, io: IO, budget: int | None, **overrides: Any) -> Segment:
-        """A segment with the defaults of a built-in modality (boundary tokens, content, role)."""
-        spec = BUILTIN_MODALITIES.get(modality)
+    def of(
+        cls,
+        name: str,
+        modality: str,
+        io: IO,
+        budget: int | None,
+        *,
+        spec: ModalitySpec | None = None,
+        **overrides: Any,
+    ) -> Segment:
+        """A segment with the defaults of its modality's spec (boundary tokens, content, role).
+
+        spec: the modality's ``ModalitySpec`` (``sa_moe.build`` passes the registered one); None
+        takes ELLSA's four first-party specs (``PRESET_SPECS``), which the presets use. Overrides
+        of the spec's boundary tokens, content, unit or markers must agree with it.
+        """
+        spec = spec if spec is not None else PRESET_SPECS.get(modality)
         if spec is None:
-            missing = [k for k in ("content", "start_token", "end_token") if k not in overrides]
-            if missing:
-                raise LayoutError(
-                    f"segment {name!r}: modality {modality!r} is not built in "
-                    f"({sorted(BUILTIN_MODALITIES)}), so give {missing} explicitly"
-                )
-            role = overrides.pop("role", modality)
-            fields = {"unit": "tokens", "role": role, "expert": overrides.pop("expert", role)}
-        else:
-            role = overrides.pop("role", spec.role)
-            fields = {
-                "content": spec.content,
-                "start_token": spec.start_token,
-                "end_token": spec.end_token,
-                "markers": spec.markers,
-                "unit": spec.unit,
-                "role": role,
-                "expert": overrides.pop("expert", role),
-            }
+            raise LayoutError(
+                f"segment {name!r}: modality {modality!r} has no spec here (known without the "
+                f"registry: {sorted(PRESET_SPECS)}); build the layout through sa_moe.build (it "
+                "resolves registered modalities, `sa-moe plugins --kind modality` lists them) or "
+                "pass spec=ModalitySpec(...)"
+            )
+        if spec.name != modality:
+            raise LayoutError(
+                f"segment {name!r}: modality {modality!r} was given the spec of {spec.name!r}"
+            )
+        spec_fields = {
+            "content": spec.content,
+            "start_token": spec.start_token,
+            "end_token": spec.end_token,
+            "markers": tuple(spec.markers),
+            "unit": spec.unit,
+        }
+        for key, want in spec_fields.items():
+            if key in overrides:
+                got = overrides[key]
+                got = tuple(got) if isinstance(got, list | tuple) else got
+                if got != want:
+                    raise LayoutError(
+                        f"segment {name!r}: {key}={got!r} disagrees with modality {modality!r}'s "
+                        f"spec ({want!r}); drop {key!r} from the segment (the spec supplies it) "
+                        "or change the modality"
+                    )
+        role = overrides.pop("role", spec.role or modality)
+        fields = {**spec_fields, "role": role, "expert": overrides.pop("expert", role)}
         fields.update(overrides)
         for key in ("fill_value", "active_in", "markers"):
             if fields.get(key) is not None:
@@ -435,14 +460,21 @@ class TimeBlockLayout:
         }
 
     @classmethod
-    def from_config(cls, cfg: Mapping[str, Any] | None = None, /, **fields: Any) -> TimeBlockLayout:
+    def from_config(
+        cls,
+        cfg: Mapping[str, Any] | None = None,
+        /,
+        specs: Callable[[str], ModalitySpec] | Mapping[str, ModalitySpec] | None = None,
+        **fields: Any,
+    ) -> TimeBlockLayout:
         """Build from a mapping (dict or OmegaConf node) or keyword fields (Hydra ``_target_``).
 
         Keys: ``block_seconds``, ``segments`` (list of segment mappings: ``name``, ``modality``,
         ``io``, ``budget`` and any Segment field; built-in modalities fill in boundary tokens,
         content and role), ``prompt`` (a segment mapping, ``true`` for the default prompt segment,
         or null), ``mode``, ``experts`` (expert order) or ``variant`` (a name in EXPERT_VARIANTS),
-        ``name``.
+        ``name``. specs: modality name -> ``ModalitySpec`` (a mapping or a function; ``sa_moe.build``
+        passes the registry's); None = ``PRESET_SPECS``.
         """
         data = _plain(cfg) if cfg is not None else {}
         data.update(_plain(fields))
@@ -456,14 +488,14 @@ class TimeBlockLayout:
         for key in ("block_seconds", "segments"):
             if key not in data:
                 raise LayoutError(f"layout config: missing {key!r}")
-        segments = tuple(_segment_from_config(d) for d in data["segments"])
+        segments = tuple(_segment_from_config(d, specs) for d in data["segments"])
         prompt_cfg = data.get("prompt")
         if prompt_cfg is True:
             prompt = prompt_segment()
         elif prompt_cfg in (None, False):
             prompt = None
         else:
-            prompt = _segment_from_config({"name": PROMPT_SEGMENT, **prompt_cfg})
+            prompt = _segment_from_config({"name": PROMPT_SEGMENT, **prompt_cfg}, specs)
         layout = cls(
             block_seconds=float(data["block_seconds"]),
             segments=segments,
@@ -492,7 +524,10 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def _segment_from_config(d: Mapping[str, Any]) -> Segment:
+def _segment_from_config(
+    d: Mapping[str, Any],
+    specs: Callable[[str], ModalitySpec] | Mapping[str, ModalitySpec] | None = None,
+) -> Segment:
     d = dict(_plain(d))
     for key in ("name", "modality", "io"):
         if key not in d:
@@ -505,7 +540,18 @@ def _segment_from_config(d: Mapping[str, Any]) -> Segment:
         raise LayoutError(f"segment {name!r}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
     if modality == PROMPT.name:
         return prompt_segment(**d)
-    return Segment.of(name, modality, io, budget, **d)
+    if specs is None:
+        spec = None
+    elif callable(specs):
+        spec = specs(modality)
+    elif modality in specs:
+        spec = specs[modality]
+    else:
+        raise LayoutError(
+            f"segment {name!r}: modality {modality!r} is not registered (modalities: "
+            f"{sorted(specs)}); install the plugin that provides it or fix the name"
+        )
+    return Segment.of(name, modality, io, budget, spec=spec, **d)
 
 
 # -- presets ------------------------------------------------------------------------------------

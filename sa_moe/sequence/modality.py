@@ -2,8 +2,10 @@
 
 A modality spec is the default a ``Segment`` inherits: its content kind (token ids or precomputed
 embeddings), its boundary tokens, extra marker tokens (``<|silence|>`` for text), the unit its
-budget counts, and the expert role that usually processes it. Third-party modalities register a
-``ModalitySpec`` of their own through ``sa_moe_register_modalities``.
+budget counts, and the expert role that usually processes it. A modality plugin
+(``sa_moe.modality.Modality``, registered through ``sa_moe_register_modalities``) carries its spec
+as the class attribute ``spec``; ``sa_moe.build`` resolves every segment's modality through the
+registry.
 """
 
 from __future__ import annotations
@@ -11,7 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from sa_moe.errors import SaMoeError
 from sa_moe.sequence import tokens as tk
+
+
+class ModalitySpecError(SaMoeError, ValueError):
+    """An inconsistent ModalitySpec."""
+
 
 Content = Literal["ids", "embeddings"]
 
@@ -38,12 +46,12 @@ class ModalitySpec:
 
     def __post_init__(self) -> None:
         if self.content not in ("ids", "embeddings"):
-            raise ValueError(
+            raise ModalitySpecError(
                 f"ModalitySpec {self.name!r}: content must be 'ids' or 'embeddings', "
                 f"got {self.content!r}"
             )
         if self.start_token == self.end_token:
-            raise ValueError(
+            raise ModalitySpecError(
                 f"ModalitySpec {self.name!r}: start and end token are both {self.start_token!r}; "
                 "the parser could not tell a segment's start from its end"
             )
@@ -60,17 +68,6 @@ ACTION = ModalitySpec("action", "ids", tk.ACTION_START, tk.ACTION_END, unit="fra
 #: the system prompt: text ids between ``<|prompt_start|>`` and ``<|prompt_end|>``.
 PROMPT = ModalitySpec("prompt", "ids", tk.PROMPT_START, tk.PROMPT_END, unit="tokens", role="text")
 
-BUILTIN_MODALITIES: dict[str, ModalitySpec] = {
-    m.name: m for m in (SPEECH, IMAGE, TEXT, ACTION, PROMPT)
-}
-
-
-def modality_spec(name: str) -> ModalitySpec:
-    """The built-in spec called ``name`` (ValueError lists the built-ins)."""
-    try:
-        return BUILTIN_MODALITIES[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown built-in modality {name!r} (built-ins: {sorted(BUILTIN_MODALITIES)}); "
-            "a plugin modality must give its segment's boundary tokens and content explicitly"
-        ) from None
+#: ELLSA's four first-party specs, the defaults of the layout presets. The registered modality
+#: plugins (``sa_moe.plugins.*.modality``) carry these same objects as their ``spec``.
+PRESET_SPECS: dict[str, ModalitySpec] = {m.name: m for m in (SPEECH, IMAGE, TEXT, ACTION)}

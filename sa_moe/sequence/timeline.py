@@ -1,13 +1,13 @@
 """What happened in one interaction, block by block, as ids and embeddings (no tokenizers needed).
 
-An ``EpisodeTimeline`` is the builder's input: per block the speech input (encoder embeddings
-[n, hidden] or just a count when the encoder runs later), the image token ids per camera
-segment, the target text of the block, the target action ids, and flags. Text targets follow the
-authors' labelling (``text_blocks``): ``<|silence|>`` while the user speaks; once the answer
-starts it is cut into chunks of the text budget (8 ids per 1 s block), and the answer's last
-chunk ends with ``<|silence|>``. All ids are already in the vocabulary of the expert that
-processes the segment (action ids: FAST ids mapped into the action expert's vocabulary; image
-ids: VQ codes plus the segment's ``id_offset``).
+An ``EpisodeTimeline`` is the builder's input: per block, ``{segment name: content}`` for any
+segment of the layout, whatever its modality. Content is a list of ids in the vocabulary of the
+segment's expert (which may name the segment's markers as strings, e.g. ``"<|silence|>"``),
+precomputed embeddings ``[n, hidden]``, or an int placeholder count of embeddings an encoder will
+supply later. A segment absent from a block holds its fill (``<boi><eoi>``, ``<|silence|>``, the
+dummy action). Answer labels follow the authors' labelling (``text_blocks``): ``<|silence|>``
+while the user speaks; once the answer starts it is cut into chunks of the segment's budget (8 ids
+per 1 s block), and the answer's last chunk ends with ``<|silence|>``.
 """
 
 from __future__ import annotations
@@ -18,59 +18,58 @@ from typing import Any
 
 import torch
 
-SpeechInput = torch.Tensor | int | None
+from sa_moe.sequence import tokens as tk
+
+#: one segment's content in one block: ids (markers as their names), embeddings [n, hidden], or a
+#: placeholder count of embeddings
+Content = Sequence[int | str] | torch.Tensor | int
 
 
 @dataclass
 class BlockEvents:
     """One block of a timeline.
 
-    speech: encoder embeddings [n, hidden] (n <= the speech budget), or an int placeholder
-        count of embeddings an encoder will supply later, or None (no speech segment content).
-    images: segment name -> image token ids (e.g. ``{"image_front": [...], "image_wrist":
-        [...]}``); a missing camera uses the segment's fill (``<boi><eoi>``).
-    text_ids: target text ids of this block (the model's answer chunk), without markers.
-    silence: append ``<|silence|>`` after ``text_ids``; a block with no text ids is always
-        silent. ``text_ids`` + silence is the answer's last chunk.
-    action_ids: target action ids (expert vocabulary), or None for the segment's fill (dummy).
-    extra: segment name -> content for segments of other modalities (ids or embeddings).
+    content: segment name -> content (see the module docstring); a missing segment holds its fill.
     flags: free-form labels of the block (``"user_speaking"``, ``"barge_in"``, ...).
     """
 
-    speech: SpeechInput = None
-    images: dict[str, Sequence[int]] = field(default_factory=dict)
-    text_ids: Sequence[int] = ()
-    silence: bool = False
-    action_ids: Sequence[int] | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    content: dict[str, Content] = field(default_factory=dict)
     flags: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
-        self.text_ids = tuple(int(i) for i in self.text_ids)
-        if not self.text_ids:
-            self.silence = True
-        if self.action_ids is not None:
-            self.action_ids = tuple(int(i) for i in self.action_ids)
-        self.images = {k: tuple(int(i) for i in v) for k, v in self.images.items()}
         self.flags = frozenset(self.flags)
-        if isinstance(self.speech, torch.Tensor) and self.speech.ndim != 2:
-            raise ValueError(
-                f"BlockEvents.speech: embeddings must be [n, hidden], got shape "
-                f"{tuple(self.speech.shape)}"
-            )
-        if isinstance(self.speech, int) and not isinstance(self.speech, bool) and self.speech < 0:
-            raise ValueError(
-                f"BlockEvents.speech: placeholder count must be >= 0, got {self.speech}"
-            )
+        clean: dict[str, Content] = {}
+        for name, value in dict(self.content).items():
+            if value is None:
+                continue
+            if isinstance(value, torch.Tensor):
+                if value.ndim != 2:
+                    raise ValueError(
+                        f"BlockEvents[{name!r}]: embeddings must be [n, hidden], got shape "
+                        f"{tuple(value.shape)}"
+                    )
+            elif isinstance(value, bool):
+                raise ValueError(f"BlockEvents[{name!r}]: content is a bool ({value})")
+            elif isinstance(value, int):
+                if value < 0:
+                    raise ValueError(
+                        f"BlockEvents[{name!r}]: placeholder count must be >= 0, got {value}"
+                    )
+            else:
+                value = tuple(v if isinstance(v, str) else int(v) for v in value)
+            clean[name] = value
+        self.content = clean
 
-    @property
-    def speech_count(self) -> int:
-        """Number of speech embeddings (0 when there is no speech)."""
-        if self.speech is None:
+    def count(self, segment: str) -> int:
+        """Items of ``segment``'s content (embedding rows, ids; 0 when absent)."""
+        value = self.content.get(segment)
+        if value is None:
             return 0
-        if isinstance(self.speech, torch.Tensor):
-            return int(self.speech.shape[0])
-        return int(self.speech)
+        if isinstance(value, torch.Tensor):
+            return int(value.shape[0])
+        if isinstance(value, int):
+            return value
+        return len(value)
 
 
 @dataclass
@@ -96,37 +95,38 @@ class EpisodeTimeline:
         cls,
         num_blocks: int,
         *,
-        speech: Sequence[SpeechInput] | SpeechInput = None,
-        images: Mapping[str, Sequence[Sequence[int] | None]] | None = None,
+        content: Mapping[str, Sequence[Content | None] | Content] | None = None,
         answers: Sequence[tuple[Sequence[int], int]] = (),
+        answer_segment: str = "text_out",
         text_budget: int = 8,
-        actions: Sequence[Sequence[int] | None] | None = None,
         flags: Mapping[str, Sequence[int]] | None = None,
         prompt_ids: Sequence[int] | None = None,
         meta: Mapping[str, Any] | None = None,
     ) -> EpisodeTimeline:
-        """Assemble a timeline from per-block parts.
+        """Assemble a timeline from per-segment parts.
 
-        speech: one entry per block, or a single value for every block (e.g. a count of 5).
-        images: segment name -> one id list (or None) per block.
-        answers: ``(answer_ids, start_block)`` pairs; text labels come from ``text_blocks``.
-        actions: one action id list (or None = dummy fill) per block.
+        content: segment name -> one entry per block (None = the fill), or one value for every
+            block (a tensor or an int count, e.g. ``{"speech_in": 5}``).
+        answers: ``(answer_ids, start_block)`` pairs for ``answer_segment``; its per-block labels
+            come from ``text_blocks`` (chunks of ``text_budget`` ids, ``<|silence|>`` elsewhere).
         flags: flag name -> the blocks that carry it (``{"user_speaking": range(0, 3)}``).
         """
         if num_blocks < 1:
             raise ValueError(
                 f"EpisodeTimeline.from_parts: num_blocks must be >= 1, got {num_blocks}"
             )
-        if speech is None or isinstance(speech, torch.Tensor | int):
-            speech_list: list[SpeechInput] = [speech] * num_blocks
-        else:
-            speech_list = list(speech)
-        _check_len("speech", speech_list, num_blocks)
-        images = dict(images or {})
-        for name, per_block in images.items():
-            _check_len(f"images[{name!r}]", per_block, num_blocks)
-        if actions is not None:
-            _check_len("actions", actions, num_blocks)
+        per_segment: dict[str, list[Any]] = {}
+        for name, value in (content or {}).items():
+            if value is None or isinstance(value, torch.Tensor | int):
+                per_segment[name] = [value] * num_blocks
+            else:
+                per_segment[name] = list(value)
+                _check_len(f"content[{name!r}]", per_segment[name], num_blocks)
+        if answer_segment in per_segment:
+            raise ValueError(
+                f"EpisodeTimeline.from_parts: {answer_segment!r} is given both as content and "
+                "through answers; use one"
+            )
         text = text_blocks(answers, num_blocks, text_budget)
         block_flags: list[set[str]] = [set() for _ in range(num_blocks)]
         for name, where in (flags or {}).items():
@@ -136,43 +136,37 @@ class EpisodeTimeline:
                 block_flags[b].add(name)
         blocks = []
         for b in range(num_blocks):
-            ids, silent = text[b]
-            blocks.append(
-                BlockEvents(
-                    speech=speech_list[b],
-                    images={n: v[b] for n, v in images.items() if v[b] is not None},
-                    text_ids=ids,
-                    silence=silent,
-                    action_ids=None if actions is None else actions[b],
-                    flags=frozenset(block_flags[b]),
-                )
-            )
+            c = {n: v[b] for n, v in per_segment.items() if v[b] is not None}
+            if answers:
+                c[answer_segment] = text[b]
+            blocks.append(BlockEvents(c, flags=frozenset(block_flags[b])))
         return cls(blocks, prompt_ids=prompt_ids, meta=dict(meta or {}))
 
 
 def text_blocks(
     answers: Sequence[tuple[Sequence[int], int]], num_blocks: int, budget: int = 8
-) -> list[tuple[tuple[int, ...], bool]]:
-    """Per-block text targets ``(text_ids, silence)`` in the authors' labelling.
+) -> list[tuple[int | str, ...]]:
+    """Per-block text targets in the authors' labelling: ids, then ``"<|silence|>"`` if it ends.
 
     Each answer ``(ids, start_block)`` is followed by ``<|silence|>`` and the result is cut into
     chunks of ``budget`` tokens placed in consecutive blocks from ``start_block`` on (so the
     marker counts against the budget: an answer of 8k ids ends with a block that is just
     ``<|silence|>``). ``start_block`` is typically the first block after the one in which the
-    user's speech ends. Every other block is ``<|silence|>``. Answers may not overlap and must
-    fit in ``num_blocks``.
+    user's speech ends. Every other block is ``("<|silence|>",)``. Answers may not overlap and
+    must fit in ``num_blocks``.
     """
     if budget < 1:
         raise ValueError(f"text_blocks: budget must be >= 1 token per block, got {budget}")
-    out: list[tuple[tuple[int, ...], bool]] = [((), True) for _ in range(num_blocks)]
+    out: list[tuple[int | str, ...]] = [(tk.SILENCE,) for _ in range(num_blocks)]
     owner: list[int | None] = [None] * num_blocks
     for a, (ids, start) in enumerate(answers):
-        ids = tuple(int(i) for i in ids)
-        n_chunks = len(ids) // budget + 1  # the +1 holds the trailing <|silence|>
+        seq: tuple[int | str, ...] = (*(int(i) for i in ids), tk.SILENCE)
+        n_chunks = (len(seq) + budget - 1) // budget
         if start < 0 or start + n_chunks > num_blocks:
             raise ValueError(
-                f"text_blocks: answer {a} ({len(ids)} ids, {n_chunks} blocks of {budget}) starting "
-                f"at block {start} does not fit in {num_blocks} blocks; add blocks or start earlier"
+                f"text_blocks: answer {a} ({len(seq) - 1} ids, {n_chunks} blocks of {budget}) "
+                f"starting at block {start} does not fit in {num_blocks} blocks; add blocks or "
+                "start earlier"
             )
         for c in range(n_chunks):
             b = start + c
@@ -182,8 +176,7 @@ def text_blocks(
                     "not overlap"
                 )
             owner[b] = a
-            chunk = ids[c * budget : (c + 1) * budget]
-            out[b] = (chunk, c == n_chunks - 1)
+            out[b] = seq[c * budget : (c + 1) * budget]
     return out
 
 

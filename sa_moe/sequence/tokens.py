@@ -13,6 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from sa_moe.errors import SaMoeError
+
 SPEECH_START = "<|speech_start|>"
 SPEECH_END = "<|speech_end|>"
 IMAGE_START = "<|image_start|>"
@@ -46,7 +48,7 @@ FROM_PAPER_NAME: dict[str, str] = {v: k for k, v in PAPER_NAMES.items()}
 ALL_SPECIAL_TOKENS: tuple[str, ...] = tuple(PAPER_NAMES)
 
 
-class SpecialTokenError(KeyError):
+class SpecialTokenError(SaMoeError, KeyError):
     """A special token (or its id) that the expert it was asked of does not have."""
 
     def __str__(self) -> str:  # KeyError quotes its message; show it plainly.

@@ -6,7 +6,7 @@ import pytest
 import torch
 from transformers import LlamaConfig
 
-from sa_moe.experts.speech import build_speech_expert
+from sa_moe.plugins.speech.frontend import build_speech_frontend
 from sa_moe.model import Expert, SAMoE
 from sa_moe.plugins.action import FastActionTokenizer, FastVocabMapping, QuantileNormalizer
 from sa_moe.plugins.speech.mamba import build_mamba_encoder
@@ -62,7 +62,7 @@ def make_parts(fast_tok, *, mode="default", history=True, seed=0, image=True):
         layout = replace(layout, segments=tuple(replace(s, history=None) for s in layout.segments))
     ids = layout.attach({"speech": speech_llm, "action": action_llm})
     model = SAMoE([speech_llm, action_llm]).eval()
-    speech = build_speech_expert(build_mamba_encoder("tiny"), hidden_size=64).eval()
+    speech = build_speech_frontend(build_mamba_encoder("tiny"), hidden_size=64).eval()
     vq = VQImageTokenizer.from_config(VQVAEConfig(codebook_size=256)) if image else None
     return DuplexParts(
         model=model,

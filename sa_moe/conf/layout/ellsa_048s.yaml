@@ -4,7 +4,6 @@
 # Built-in modalities supply boundary tokens, content kind and role; `variant` maps roles to experts
 # (two | sva | sta | four | dense; see sa_moe.sequence.layout.EXPERT_VARIANTS).
 # history: blocks kept counting the one being built (null = all); 2 = previous + current block.
-_target_: sa_moe.sequence.layout.TimeBlockLayout.from_config
 name: ellsa_048s
 block_seconds: 0.48
 mode: default          # the speech-only block differs in segments: layout=<this>_speech_only

@@ -3,7 +3,6 @@
 #                      <bot>{<= 8 tokens incl. <silence>}<eot> <boa>{dummy action: FAST ids}<eoa>
 # One image slot (empty unless a question image is given, e.g. context-grounded VQA's first block),
 # actions always the dummy [0,0,0,0,0,0,-1]; the released code keeps every block (no windows).
-_target_: sa_moe.sequence.layout.TimeBlockLayout.from_config
 name: ellsa_1s_speech_only
 block_seconds: 1.0
 mode: speech_only

@@ -1,2 +1,6 @@
-# The built-in `action` ModalitySpec (sa_moe.sequence.modality): content kind, boundary tokens, role.
+# The action modality (sa_moe.plugins.action.modality): FAST ids -> normalised -> raw actions.
 _plugin_: action
+_refs_:
+  tokenizer: tokenizers.action
+last_id: ${vocab.fast_last_id}
+constrain: true

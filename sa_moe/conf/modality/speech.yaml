@@ -1,2 +1,4 @@
-# The built-in `speech` ModalitySpec (sa_moe.sequence.modality): content kind, boundary tokens, role.
+# The speech modality (sa_moe.plugins.speech.modality): the user's audio -> front-end embeddings.
 _plugin_: speech
+_refs_:
+  frontend: encoders.speech_frontend

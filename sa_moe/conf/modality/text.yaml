@@ -1,2 +1,4 @@
-# The built-in `text` ModalitySpec (sa_moe.sequence.modality): content kind, boundary tokens, role.
+# The text modality (sa_moe.plugins.text.modality): the model's words and the system prompt.
 _plugin_: text
+_refs_:
+  tokenizer: tokenizers.text

@@ -28,6 +28,7 @@ import numpy as np
 import scipy.fft
 from tokenizers import Tokenizer, models, trainers
 
+from sa_moe.errors import SaMoeError
 from sa_moe.plugins.action.normalize import NORMALIZER_FILE, QuantileNormalizer
 
 CONFIG_FILE = "fast_config.json"
@@ -35,7 +36,7 @@ TOKENIZER_FILE = "tokenizer.json"
 FORMAT = "sa_moe.fast/1"
 
 
-class FastTokenizerError(ValueError):
+class FastTokenizerError(SaMoeError, ValueError):
     """Bad input to the FAST tokenizer (shape, NaN, coefficient outside the fitted range...)."""
 
 

@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sa_moe.errors import SaMoeError
+
 NORMALIZER_FILE = "normalizer.json"
 
 
-class NormalizerError(ValueError):
+class NormalizerError(SaMoeError, ValueError):
     """Bad statistics or bad input shape for a QuantileNormalizer."""
 
 

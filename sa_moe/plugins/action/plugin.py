@@ -21,3 +21,13 @@ def sa_moe_register_tokenizers(register) -> None:
         modality="action",
         description="shipped FAST tokenizer (T=10, D=7, scale 10) fitted on TabletopEnv actions",
     )
+
+
+@hookimpl
+def sa_moe_register_modalities(register) -> None:
+    """``action``: FAST ids out -> raw actions (normalise, FAST, vocabulary, gripper)."""
+    register(
+        "action",
+        "sa_moe.plugins.action.modality:ActionModality",
+        description="action out: FAST ids -> robot actions, <|action_start|>..<|action_end|>",
+    )

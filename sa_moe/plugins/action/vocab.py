@@ -15,10 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from sa_moe.errors import SaMoeError
+
 SCHEMES = ("last_id_minus", "below", "last_k")
 
 
-class VocabMappingError(ValueError):
+class VocabMappingError(SaMoeError, ValueError):
     """An id outside the mapped range, or a mapping that does not fit the expert's vocabulary."""
 
 

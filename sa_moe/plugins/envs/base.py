@@ -1,19 +1,70 @@
 """What every simulator plugin shares: the episode record, action validation, defective
-instructions, and the headless-GL setup. Both first-party simulators build on this; a third-party
-env only needs the gymnasium-style API (``reset``/``step``/``close``, ``instruction``,
-``scripted_expert()``)."""
+instructions, the headless-GL setup, and ``Env``: the protocol the runtime uses (no ``getattr``
+probes). A third-party env implements ``Env``."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from sa_moe.errors import SaMoeError
 
-class EnvError(ValueError):
+
+class EnvError(SaMoeError, ValueError):
     """Bad input to a simulator (action shape, NaN, unknown task...)."""
+
+
+@runtime_checkable
+class Env(Protocol):
+    """What the duplex loop and the modalities read from a simulator or robot.
+
+    name: the env's registered name; control_hz: ``step`` calls per second; action_dim: length
+    of one action; task_name: ``"suite/task"``; instruction: the task's spoken instruction;
+    camera_keys: camera role (``"front"``, ``"wrist"``) -> observation key of its frame;
+    observation_rates: observation key -> readings per second, for observations that are a
+    series of readings per step (``robot0_gripper_force_torque``: [substeps, 6]).
+    """
+
+    name: str
+    control_hz: float
+    action_dim: int
+
+    @property
+    def task_name(self) -> str: ...
+
+    @property
+    def instruction(self) -> str: ...
+
+    @property
+    def camera_keys(self) -> Mapping[str, str]: ...
+
+    @property
+    def observation_rates(self) -> Mapping[str, float]: ...
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]: ...
+
+    def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]: ...
+
+    def close(self) -> None: ...
+
+
+def check_env(env: Any) -> Env:
+    """``env`` if it implements ``Env``, else EnvError naming the missing members."""
+    members = ("name", "control_hz", "action_dim", "task_name", "instruction", "camera_keys",
+               "observation_rates", "reset", "step", "close")  # fmt: skip
+    missing = [m for m in members if not hasattr(env, m)]
+    if missing:
+        raise EnvError(
+            f"env {type(env).__name__} lacks {missing} of the Env protocol "
+            "(sa_moe.plugins.envs.base.Env); add them to run it in a duplex session"
+        )
+    return env
 
 
 def validate_action(action: Any, dim: int, *, env: str) -> np.ndarray:

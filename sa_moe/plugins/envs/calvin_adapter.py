@@ -118,6 +118,22 @@ class CalvinEnv:
         self._obs_raw: dict | None = None
 
     @property
+    def task_name(self) -> str:
+        """The current task's name (``""`` before one is chosen)."""
+        return "" if self.task is None else str(self.task)
+
+    @property
+    def camera_keys(self) -> dict[str, str]:
+        """Camera role -> observation key, for the rendered cameras (CALVIN's keys)."""
+        roles = {"rgb_static": "front", "rgb_gripper": "wrist"}
+        return {roles[c]: c for c in self.cameras}
+
+    @property
+    def observation_rates(self) -> dict[str, float]:
+        """No series observations."""
+        return {}
+
+    @property
     def instruction(self) -> str:
         """CALVIN's annotation for the current task."""
         if self.task is None:

@@ -61,6 +61,12 @@ class LiberoEnv:
     with both images flipped upright.
     """
 
+    name = "libero"
+    action_dim = 7
+    control_hz = 20.0  # LIBERO's control rate
+    camera_keys = {"front": "agentview_image", "wrist": "robot0_eye_in_hand_image"}
+    observation_rates: dict[str, float] = {}
+
     def __init__(
         self,
         suite: str = "spatial",
@@ -102,6 +108,11 @@ class LiberoEnv:
     def instruction(self) -> str:
         """The task's language instruction, as LIBERO gives it."""
         return str(self._task.language)
+
+    @property
+    def task_name(self) -> str:
+        """``"{suite}/{LIBERO task name}"``."""
+        return f"{self.suite}/{self._task.name}"
 
     @property
     def instructions(self) -> tuple[str, ...]:

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sa_moe.errors import SaMoeError
+
 SAMPLE_RATE = 16_000
 """The sample rate every speech component of sa_moe works at (Hz)."""
 
@@ -22,7 +24,7 @@ SILENCE_PEAK = 1e-4
 """Peak absolute amplitude below which a waveform counts as silence (about -80 dBFS)."""
 
 
-class AudioError(ValueError):
+class AudioError(SaMoeError, ValueError):
     """Audio that the speech pipeline cannot use; the message names the value and the fix."""
 
 

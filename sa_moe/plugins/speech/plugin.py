@@ -1,4 +1,4 @@
-"""Registers the speech plugins: the `espeak` synthesizer, the two streaming encoders and the
+"""Registers the speech plugins: the speech modality, the `espeak` voice, the two streaming encoders and the
 speech front end that wraps one of them (fbank + encoder + adapter into the expert width)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from sa_moe.registry import hookimpl
 def sa_moe_register_encoders(register):  # noqa: D103
     register(
         "speech_frontend",
-        "sa_moe.experts.speech:SpeechExpert",
+        "sa_moe.plugins.speech.frontend:SpeechFrontEnd",
         description="16 kHz speech in: log-mel -> streaming encoder -> frame-concat MLP adapter",
     )
     register(
@@ -26,7 +26,16 @@ def sa_moe_register_encoders(register):  # noqa: D103
 
 
 @hookimpl
-def sa_moe_register_synthesizers(register):  # noqa: D103
+def sa_moe_register_modalities(register):  # noqa: D103
+    register(
+        "speech",
+        "sa_moe.plugins.speech.modality:SpeechModality",
+        description="speech in: the user's 16 kHz audio -> front-end embeddings, <|speech_start|>..<|speech_end|>",
+    )
+
+
+@hookimpl
+def sa_moe_register_voices(register):  # noqa: D103
     register(
         "espeak",
         "sa_moe.plugins.speech.tts:EspeakSynthesizer",

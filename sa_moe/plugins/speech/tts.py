@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sa_moe.errors import SaMoeError
 from sa_moe.plugins.speech.audio import SAMPLE_RATE, resample
 
 # espeak_ng constants (speak_lib.h)
@@ -61,7 +62,7 @@ DEFAULT_VARIANTS: tuple[str | None, ...] = (
 """Voice variants (files of `espeak-ng-data/voices/!v`) that sound like people; None = plain voice."""
 
 
-class EspeakError(RuntimeError):
+class EspeakError(SaMoeError, RuntimeError):
     """espeak-ng could not be loaded or refused a request; the message says why and what to do."""
 
 

@@ -20,3 +20,13 @@ def sa_moe_register_tokenizers(register) -> None:
         modality="text",
         description="byte-level BPE trained on the shipped corpus (sa_moe/data/tokenizer)",
     )
+
+
+@hookimpl
+def sa_moe_register_modalities(register) -> None:
+    """``text``: the model's words (and the system prompt's ids)."""
+    register(
+        "text",
+        "sa_moe.plugins.text.modality:TextModality",
+        description="text out: <= budget ids or <|silence|>, <|text_start|>..<|text_end|>",
+    )

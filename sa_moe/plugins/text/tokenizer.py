@@ -14,6 +14,7 @@ from pathlib import Path
 
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 
+from sa_moe.errors import SaMoeError
 from sa_moe.plugins.text.corpus import corpus_texts
 from sa_moe.sequence.tokens import ALL_SPECIAL_TOKENS
 
@@ -25,7 +26,7 @@ LAYOUT_TOKENS: tuple[str, ...] = tuple(ALL_SPECIAL_TOKENS)
 DEFAULT_VOCAB_SIZE = 2048
 
 
-class TextTokenizerError(ValueError):
+class TextTokenizerError(SaMoeError, ValueError):
     """A missing tokenizer directory, an unknown token, or bad input."""
 
 

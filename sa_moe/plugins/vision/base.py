@@ -14,8 +14,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from sa_moe.errors import SaMoeError
 
-class ImageTokenizerError(ValueError):
+
+class ImageTokenizerError(SaMoeError, ValueError):
     """Bad images or ids for an image tokenizer, or a mapping that does not fit."""
 
 

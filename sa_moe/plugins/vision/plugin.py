@@ -27,3 +27,13 @@ def sa_moe_register_tokenizers(register) -> None:
         modality="vision",
         description="shipped VQ-VAE (codebook 256, 64 px -> 8x8) trained on TabletopEnv frames",
     )
+
+
+@hookimpl
+def sa_moe_register_modalities(register) -> None:
+    """``image``: camera frames -> VQ ids in the vision expert's vocabulary."""
+    register(
+        "image",
+        "sa_moe.plugins.vision.modality:ImageModality",
+        description="image in: camera frames -> VQ ids, <|image_start|>..<|image_end|>",
+    )

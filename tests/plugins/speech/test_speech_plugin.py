@@ -1,6 +1,6 @@
 import torch
 
-from sa_moe.experts.speech import SpeechExpert
+from sa_moe.plugins.speech.frontend import SpeechFrontEnd
 from sa_moe.plugins.speech.mamba import MambaStreamingEncoder, build_mamba_encoder
 from sa_moe.plugins.speech.transformer import (
     CausalTransformerEncoder,
@@ -15,7 +15,7 @@ def test_registered_under_the_configured_names():
     assert lookup("encoder", "mamba_streaming") is build_mamba_encoder
     assert lookup("encoder", "causal_transformer") is build_causal_transformer_encoder
     assert lookup("synthesizer", "espeak") is EspeakSynthesizer
-    assert lookup("encoder", "speech_frontend") is SpeechExpert
+    assert lookup("encoder", "speech_frontend") is SpeechFrontEnd
 
 
 def test_encoder_swap_by_name_gives_the_same_block_interface():
@@ -25,7 +25,7 @@ def test_encoder_swap_by_name_gives_the_same_block_interface():
     ):
         enc = lookup("encoder", name)("tiny")
         assert isinstance(enc, cls)
-        se = SpeechExpert(enc, hidden_size=16).eval()
+        se = SpeechFrontEnd(enc, hidden_size=16).eval()
         se.reset()
         with torch.no_grad():
             assert se.block_embeddings(torch.rand(16000) * 0.2 - 0.1).shape == (5, 16)

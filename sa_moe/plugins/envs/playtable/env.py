@@ -105,6 +105,22 @@ class PlayTableEnv:
 
     # ------------------------------------------------------------------ properties
     @property
+    def task_name(self) -> str:
+        """The current task's name (``""`` before one is chosen)."""
+        return "" if self.task is None else str(self.task)
+
+    @property
+    def camera_keys(self) -> dict[str, str]:
+        """Camera role -> observation key, for the rendered cameras (CALVIN's keys)."""
+        roles = {"rgb_static": "front", "rgb_gripper": "wrist"}
+        return {roles[c]: c for c in self.cameras}
+
+    @property
+    def observation_rates(self) -> dict[str, float]:
+        """No series observations."""
+        return {}
+
+    @property
     def instruction(self) -> str:
         """The current task's natural-language instruction (CALVIN's annotation)."""
         if self.task is None:

@@ -74,6 +74,9 @@ POS_SCALE = 0.05  # metres per unit action per step
 ROT_SCALE = 0.5  # radians per unit action per step
 WORKSPACE = ((-0.42, 0.42), (-0.36, 0.36), (0.021, 0.5))  # TCP limits [m]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
+#: contact force (N) and torque about the grip site (N m) on the finger pads, world frame, one row
+#: per physics substep of the last control step: float32 [SUBSTEPS, 6]
+FORCE_TORQUE_KEY = "robot0_gripper_force_torque"
 ROBOTS = ("gripper", "arm")  # floating mocap gripper (default) or a 7-DoF arm driven by DLS IK
 SETTLE_STEPS = 20  # physics steps after a reset (0.2 s) so objects come to rest
 
@@ -272,6 +275,8 @@ class TabletopEnv:
         self.seed: int | None = None
         self._success = False
         self._closed = False
+        self._ft = np.zeros((SUBSTEPS, 6), dtype=np.float32)
+        self._cf = np.zeros(6)
 
     # ------------------------------------------------------------------ gym API
 
@@ -289,6 +294,17 @@ class TabletopEnv:
     def task_name(self) -> str:
         """``"{suite}/{task name}"``."""
         return f"{self.suite}/{self.spec.name}"
+
+    @property
+    def camera_keys(self) -> dict[str, str]:
+        """Camera role -> observation key, for the rendered cameras (LIBERO's keys)."""
+        roles = {"agentview": "front", "robot0_eye_in_hand": "wrist"}
+        return {roles[c]: f"{c}_image" for c in self.cameras}
+
+    @property
+    def observation_rates(self) -> dict[str, float]:
+        """``robot0_gripper_force_torque``: one reading per physics substep."""
+        return {FORCE_TORQUE_KEY: CONTROL_HZ * SUBSTEPS}
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
@@ -351,6 +367,7 @@ class TabletopEnv:
             mujoco.mj_camlight(m, d)
         self._update_visuals()
         self.steps = 0
+        self._ft[:] = 0.0  # no control step yet: no readings
         self._success = self.goal.holds(self)
         return self._obs(), self._info()
 
@@ -401,6 +418,7 @@ class TabletopEnv:
             elif jointed is not None and self.held == jointed:
                 self._follow(pos, q)
             mujoco.mj_step(m, d)
+            self._ft[k - 1] = self._pad_wrench()
         if self.robot == "arm":  # land exactly on the solution (gravity acted for one step)
             d.qpos[self._arm_q] = qa1
             d.qvel[self._arm_v] = 0.0
@@ -551,6 +569,7 @@ class TabletopEnv:
             "robot0_gripper_qpos": np.array([d.qpos[fl], -d.qpos[fr]]),
             "robot0_gripper_qvel": np.array([d.qvel[vl], -d.qvel[vr]]),
         }
+        obs[FORCE_TORQUE_KEY] = self._ft.copy()
         if self.robot == "arm":
             obs["robot0_joint_pos"] = d.qpos[self._arm_q].copy()
         if self._renderer is not None:
@@ -558,6 +577,24 @@ class TabletopEnv:
                 self._renderer.update_scene(d, camera=c)
                 obs[f"{c}_image"] = self._renderer.render()
         return obs
+
+    def _pad_wrench(self) -> np.ndarray:
+        """Sum of the finger pads' contact wrenches: force (N) and torque about the grip site."""
+        m, d = self.model, self.data
+        out = np.zeros(6)
+        site = d.site_xpos[self._site]
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 not in self._pad and c.geom2 not in self._pad:
+                continue
+            mujoco.mj_contactForce(m, d, i, self._cf)
+            frame = c.frame.reshape(3, 3)
+            f = frame.T @ self._cf[:3]  # contact frame -> world; force on geom2 by geom1
+            if c.geom2 not in self._pad:
+                f = -f
+            out[:3] += f
+            out[3:] += np.cross(c.pos - site, f)
+        return out
 
     def _info(self) -> dict[str, Any]:
         return {

@@ -14,6 +14,8 @@ import re
 from dataclasses import dataclass
 from typing import Protocol
 
+from sa_moe.errors import SaMoeError
+
 
 class SceneQueries(Protocol):
     """What predicates ask of a scene (implemented by the tabletop env on its MuJoCo state)."""
@@ -94,7 +96,7 @@ class Goal:
         return f"(And {' '.join(str(t) for t in self.terms)})"
 
 
-class GoalSyntaxError(ValueError):
+class GoalSyntaxError(SaMoeError, ValueError):
     """A goal string that is not ``(And (Op arg ...) ...)`` over the known predicates."""
 
 

@@ -1,6 +1,5 @@
 # ELLSA's 1 s block plus a touch segment: 4 force/torque embeddings per block, kept for the last
 # 2 blocks, routed to the touch expert. A plugin modality names its tokens and content explicitly.
-_target_: sa_moe.sequence.layout.TimeBlockLayout.from_config
 name: ellsa_touch_1s
 block_seconds: 1.0
 mode: default

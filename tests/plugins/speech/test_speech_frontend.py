@@ -3,27 +3,27 @@ import pytest
 import torch
 from transformers import LlamaConfig
 
-from sa_moe.experts.speech import (
+from sa_moe.plugins.speech.frontend import (
     HALF_SECOND,
     ONE_SECOND,
     SPEECH_BOUNDARY_TOKENS,
     SpeechBlockSpec,
-    SpeechExpert,
+    SpeechFrontEnd,
     SpeechLayoutError,
-    build_speech_expert,
+    build_speech_frontend,
 )
 from sa_moe.plugins.speech.audio import AudioError, chunk_blocks
 from sa_moe.plugins.speech.mamba import build_mamba_encoder
 from sa_moe.plugins.speech.transformer import build_causal_transformer_encoder
 
 
-def make(encoder: str, block: SpeechBlockSpec, hidden: int = 24) -> SpeechExpert:
+def make(encoder: str, block: SpeechBlockSpec, hidden: int = 24) -> SpeechFrontEnd:
     torch.manual_seed(0)
     if encoder == "mamba":
         enc = build_mamba_encoder("tiny")
     else:
         enc = build_causal_transformer_encoder("tiny", chunk_size=block.encoder_frames)
-    return SpeechExpert(enc, block=block, hidden_size=hidden).eval()
+    return SpeechFrontEnd(enc, block=block, hidden_size=hidden).eval()
 
 
 def test_block_arithmetic():
@@ -141,11 +141,11 @@ def test_bad_blocks_raise_clear_errors():
     with pytest.raises(
         SpeechLayoutError, match="chunk_size 5 does not divide the 12 encoder frames"
     ):
-        SpeechExpert(
+        SpeechFrontEnd(
             build_causal_transformer_encoder("tiny", chunk_size=5), block=HALF_SECOND, hidden_size=8
         )
     with pytest.raises(ValueError, match="needs an expert or a hidden_size"):
-        SpeechExpert(build_mamba_encoder("tiny"))
+        SpeechFrontEnd(build_mamba_encoder("tiny"))
 
 
 def test_frozen_encoder_trains_only_the_adapter(utterance):
@@ -172,7 +172,7 @@ def test_with_a_core_expert_in_samoe(utterance):
         num_attention_heads=4, num_key_value_heads=2,
     )  # fmt: skip
     expert = Expert.from_config("speech", cfg, seed=0)
-    se = build_speech_expert(build_mamba_encoder("tiny"), expert=expert).eval()
+    se = build_speech_frontend(build_mamba_encoder("tiny"), expert=expert).eval()
     ids = se.boundary_ids
     assert list(ids) == list(SPEECH_BOUNDARY_TOKENS) and min(ids.values()) >= 64
     assert expert.vocab_size == 66 and se.hidden_size == 32 and se.expert is expert

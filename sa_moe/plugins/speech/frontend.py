@@ -1,7 +1,7 @@
-"""The speech expert: log-mel front end + streaming encoder + frame-concat MLP adapter (+ the LLM).
+"""The speech front end: log-mel features + streaming encoder + frame-concat MLP adapter.
 
-ELLSA's speech expert is an LLM (Llama-3.1-8B-Instruct) fed by a streaming speech encoder through
-a 2-layer MLP adapter. `SpeechExpert` owns the audio side and, optionally, the core's `Expert`
+(Not an "expert": in sa-moe that word means an ``Expert`` LLM only.) ELLSA's speech expert is an LLM (Llama-3.1-8B-Instruct) fed by a streaming speech encoder through
+a 2-layer MLP adapter. `SpeechFrontEnd` owns the audio side and, optionally, the core's `Expert`
 (the LLM) whose embedding space the adapter maps into, with the speech boundary tokens added to
 its vocabulary. It exposes what the sequence builder and the duplex runtime need:
 
@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sa_moe.errors import SaMoeError
 from sa_moe.plugins.speech.adapter import FrameConcatAdapter, StreamingFrameConcat
 from sa_moe.plugins.speech.audio import SAMPLE_RATE, AudioError, check_audio, chunk_blocks
 from sa_moe.plugins.speech.features import LogMelFbank, StreamingFbank
@@ -33,7 +34,7 @@ SPEECH_BOUNDARY_TOKENS: tuple[str, str] = ("<|speech_start|>", "<|speech_end|>")
 """The paper's `<bos>`/`<eos>` around a block's speech embeddings (names of `sa_moe.sequence.tokens`)."""
 
 
-class SpeechLayoutError(ValueError):
+class SpeechLayoutError(SaMoeError, ValueError):
     """A block duration / embedding budget that the 100 Hz -> 25 Hz pipeline cannot produce exactly."""
 
 
@@ -90,7 +91,7 @@ HALF_SECOND = SpeechBlockSpec(0.48, 2)
 """The paper's 0.48 s layout: 2 speech embeddings per block."""
 
 
-class SpeechExpert(nn.Module):
+class SpeechFrontEnd(nn.Module):
     """Audio -> speech-expert embeddings: fbank -> streaming encoder -> concat + MLP adapter.
 
     Args:
@@ -125,7 +126,7 @@ class SpeechExpert(nn.Module):
             hidden_size = expert.hidden_size
         if hidden_size is None:
             raise ValueError(
-                "SpeechExpert needs an expert or a hidden_size for the adapter's output"
+                "SpeechFrontEnd needs an expert or a hidden_size for the adapter's output"
             )
         chunk = getattr(getattr(encoder, "config", None), "chunk_size", None)
         if chunk is not None and block.encoder_frames % chunk:
@@ -145,7 +146,7 @@ class SpeechExpert(nn.Module):
             encoder.output_dim, block.segment, adapter_hidden or hidden_size, hidden_size
         )
         # referenced, not owned: the LLM's parameters belong to the SAMoE model that joins it, so
-        # SpeechExpert.parameters() (encoder + adapter) never duplicates them
+        # SpeechFrontEnd.parameters() (encoder + adapter) never duplicates them
         self._expert = (expert,)
         self.boundary_ids: dict[str, int] = {}
         if expert is not None:
@@ -176,7 +177,7 @@ class SpeechExpert(nn.Module):
         if frozen:
             self.encoder.eval()
 
-    def train(self, mode: bool = True) -> SpeechExpert:
+    def train(self, mode: bool = True) -> SpeechFrontEnd:
         """Like `nn.Module.train`, but a frozen encoder stays in eval mode."""
         super().train(mode)
         if self._encoder_frozen:
@@ -291,7 +292,7 @@ class SpeechExpert(nn.Module):
         return -(-num_samples // self.block.block_samples) * self.block.embeddings_per_block
 
 
-def build_speech_expert(
+def build_speech_frontend(
     encoder: nn.Module,
     *,
     block_seconds: float = 1.0,
@@ -300,9 +301,9 @@ def build_speech_expert(
     hidden_size: int | None = None,
     adapter_hidden: int | None = None,
     freeze_encoder: bool = True,
-) -> SpeechExpert:
-    """Build a `SpeechExpert` for a block layout (1 s: 5 embeddings; 0.48 s: 2)."""
-    return SpeechExpert(
+) -> SpeechFrontEnd:
+    """Build a `SpeechFrontEnd` for a block layout (1 s: 5 embeddings; 0.48 s: 2)."""
+    return SpeechFrontEnd(
         encoder,
         block=SpeechBlockSpec(block_seconds, embeddings_per_block),
         expert=expert,

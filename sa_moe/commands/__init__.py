@@ -1,0 +1,1 @@
+"""The commands behind ``sa-moe``: each reads its config node and drives the library."""

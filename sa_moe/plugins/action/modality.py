@@ -1,0 +1,170 @@
+"""The action modality: FAST ids out, decoded to robot actions through an explicit pipeline.
+
+Pipeline (way in, for training targets and the dummy fill; way out reversed):
+``normalize`` (per-dimension q01/q99 -> [-1, 1]) -> ``fast`` (DCT + BPE, FAST) -> ``vocab``
+(FAST id f -> expert id ``last_id - f``, ELLSA's placement below the pad id); on the way out
+``binarize_gripper`` (last dimension -> +-1) runs after ``normalize``'s inverse.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from sa_moe.modality import BindContext, Decoded, Modality, ModalityError, Pipeline, Step
+from sa_moe.plugins.action.vocab import FastVocabMapping
+from sa_moe.sequence.layout import Segment
+from sa_moe.sequence.modality import ACTION
+
+
+def binarize_gripper(actions: np.ndarray) -> np.ndarray:
+    """[T, D] actions with the last dimension (the gripper) set to +1 (close) or -1 (open)."""
+    out = np.array(actions, dtype=np.float64)
+    out[:, -1] = np.where(out[:, -1] > 0, 1.0, -1.0)
+    return out
+
+
+class ActionModality(Modality):
+    """Action out: FAST ids constrained to their block of the action expert's vocabulary.
+
+    tokenizer: ``FastActionTokenizer`` (with its ``QuantileNormalizer``); last_id: expert id of
+    FAST id 0 (None = the action expert's ``pad_token_id - 1``, as ELLSA); constrain: restrict
+    generation to the FAST ids; action_dim: columns of a chunk (7 for LIBERO/CALVIN).
+    """
+
+    spec = ACTION
+
+    def __init__(
+        self,
+        tokenizer: Any,
+        last_id: int | None = None,
+        constrain: bool = True,
+        action_dim: int = 7,
+    ) -> None:
+        if tokenizer is None:
+            raise ModalityError("action modality: no tokenizer; set modalities.action.tokenizer")
+        self.tokenizer = tokenizer
+        self.normalizer = getattr(tokenizer, "normalizer", None)
+        self.last_id = last_id
+        self.constrain = bool(constrain)
+        self.action_dim = int(action_dim)
+        self.maps: dict[str, FastVocabMapping] = {}
+        self._fill: dict[str, list[int]] = {}
+
+    # ---- binding ------------------------------------------------------------------------------
+    def bind(self, ctx: BindContext) -> None:
+        super().bind(ctx)
+        for seg in ctx.segments:
+            expert = ctx.experts[seg.expert]
+            last = self.last_id
+            if last is None:
+                pad = expert.config.pad_token_id
+                if pad is None:
+                    raise ModalityError(
+                        f"action modality: last_id is null and expert {expert.name!r} has no "
+                        "pad_token_id; set vocab.fast_last_id (FAST id f goes to last_id - f)"
+                    )
+                last = int(pad) - 1
+            self.maps[seg.name] = FastVocabMapping.last_id_minus(
+                int(last), self.tokenizer.vocab_size, expert_vocab_size=expert.vocab_size
+            )
+            if seg.fill == "dummy_action":
+                self._fill[seg.name] = self.encode_chunk(seg, _fill_chunk(seg))
+
+    def id_ranges(self) -> dict[str, list[tuple[int, int, str]]]:
+        out: dict[str, list[tuple[int, int, str]]] = {}
+        for seg in self.ctx.segments:
+            m = self.maps[seg.name]
+            out.setdefault(seg.expert, []).append((m.first_id, m.last_id, "FAST"))
+        return out
+
+    @property
+    def pipeline(self) -> Pipeline:
+        steps = []
+        if self.normalizer is not None:
+            n = self.normalizer
+            steps.append(Step("normalize", n.normalize, n.unnormalize, "q01/q99 -> [-1, 1]"))
+        tok = self.tokenizer
+        steps.append(
+            Step(
+                "fast",
+                tok.encode,
+                None,
+                f"scale {getattr(tok, 'scale', '?')}, {tok.vocab_size} ids",
+            )
+        )
+        if self.maps:
+            m = next(iter(self.maps.values()))
+            steps.append(
+                Step("vocab", m.to_expert, m.to_fast, f"expert id = {m.last_id} - FAST id")
+            )
+        steps.append(Step("binarize_gripper", None, binarize_gripper, "last dim -> +-1"))
+        return Pipeline(tuple(steps))
+
+    def encode_chunk(self, segment: Segment, chunk: np.ndarray) -> list[int]:
+        """Raw actions [T, D] -> expert ids (normalise, FAST, vocabulary map)."""
+        x = np.asarray(chunk, dtype=np.float64)
+        if self.normalizer is not None:
+            x = np.asarray(self.normalizer.normalize(x), dtype=np.float64)
+        fast = [int(i) for i in self.tokenizer.encode(x)]
+        return [int(i) for i in self.maps[segment.name].to_expert(fast)]
+
+    # ---- output -------------------------------------------------------------------------------
+    def fill_ids(self, segment: Segment) -> list[int] | None:
+        return self._fill.get(segment.name)
+
+    def allowed_ids(self, segment: Segment) -> torch.Tensor | None:
+        if not self.constrain:
+            return None
+        return torch.as_tensor(self.maps[segment.name].allowed_ids, dtype=torch.long)
+
+    def decode(self, segment: Segment, ids: Sequence[int]) -> Decoded:
+        """Expert ids -> raw actions [T, D] (binarised gripper); repairs are named."""
+        m = self.maps[segment.name]
+        out = Decoded([int(i) for i in ids])
+        out.is_fill = not out.ids or out.ids == self._fill.get(segment.name)
+        bad = [i for i in out.ids if i not in m]
+        for i in bad[:3]:
+            out.problems.append(
+                f"action: id {i} outside FAST range [{m.first_id}, {m.last_id}] dropped"
+            )
+        if len(bad) > 3:
+            out.problems.append(f"action: {len(bad) - 3} more id(s) outside the FAST range dropped")
+        body = [i for i in out.ids if i in m]
+        if not body:
+            out.problems.append("action: no FAST ids to decode")
+            return out
+        T = segment.budget
+        if T is None:
+            out.problems.append(
+                f"action: segment {segment.name!r} has no frame budget to decode into"
+            )
+            return out
+        fast = [int(i) for i in np.asarray(m.to_fast(np.asarray(body, dtype=np.int64))).reshape(-1)]
+        out.value = fast
+        try:
+            res = self.tokenizer.try_decode(fast, T, self.action_dim, strict=True)
+            actions = res.actions
+            if actions is None:
+                out.problems.append(f"action: malformed FAST ids ({res.reason}); decoded leniently")
+                actions = self.tokenizer.decode(fast, T, self.action_dim)
+        except Exception as exc:  # noqa: BLE001 - a bad chunk must not end the session
+            out.problems.append(f"action: decode failed: {type(exc).__name__}: {exc}")
+            return out
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.normalizer is not None:
+            actions = np.asarray(self.normalizer.unnormalize(actions), dtype=np.float64)
+        out.actions = binarize_gripper(actions)
+        return out
+
+
+def _fill_chunk(segment: Segment) -> np.ndarray:
+    if segment.fill_value is None or segment.budget is None:
+        raise ModalityError(
+            f"action modality: segment {segment.name!r} fills with the dummy action but has no "
+            "fill_value or frame budget"
+        )
+    return np.tile(np.asarray(segment.fill_value, dtype=np.float64), (segment.budget, 1))

@@ -1,0 +1,152 @@
+"""The text modality: the model's words (output) and the system prompt's ids.
+
+Pipeline: BPE ``encode``/``decode`` through the shared text tokenizer (its ids are the text-side
+experts' ids 0..n-1). In ``prepare`` the tokenizer is given to every text-side expert that has none
+of its own (tiny experts built from a config), so the layout's special tokens get one id in both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from sa_moe.modality import BindContext, Decoded, Modality, ModalityError, Pipeline, Step
+from sa_moe.sequence import tokens as tk
+from sa_moe.sequence.layout import SYSTEM_PROMPTS, Segment
+from sa_moe.sequence.modality import TEXT
+
+
+class TextModality(Modality):
+    """Text out: generation restricted to the tokenizer's ordinary ids and ``<|silence|>``.
+
+    tokenizer: ``TextTokenizer`` (``encode(str)``, ``decode(ids)``, ``.hf``).
+    prompts: system prompt per task (default: the released ones).
+    """
+
+    spec = TEXT
+
+    def __init__(self, tokenizer: Any, prompts: dict[str, str] | None = None) -> None:
+        if tokenizer is None:
+            raise ModalityError("text modality: no tokenizer; set modalities.text.tokenizer")
+        self.tokenizer = tokenizer
+        self.prompts = dict(SYSTEM_PROMPTS if prompts is None else prompts)
+        self._allowed: dict[str, torch.Tensor] = {}
+
+    # ---- binding ------------------------------------------------------------------------------
+    def prepare(self, ctx: BindContext) -> None:
+        hf = getattr(self.tokenizer, "hf", self.tokenizer)
+        added = set(getattr(hf, "added_tokens_decoder", {}) or {})
+        ordinary = [i for i in range(int(self.tokenizer.vocab_size)) if i not in added]
+        self._runs = _runs(ordinary)  # the text ids: every id that is not a special token
+        experts = {s.expert for s in ctx.segments} | (
+            {ctx.layout.prompt.expert} if ctx.layout.prompt is not None else set()
+        )
+        for name in sorted(experts):
+            expert = ctx.experts[name]
+            if expert.tokenizer is not None:
+                continue
+            if len(hf) > expert.vocab_size:
+                raise ModalityError(
+                    f"the text tokenizer has {len(hf)} ids but expert {name!r} only "
+                    f"{expert.vocab_size}; raise its vocab_size in the size config"
+                )
+            expert.tokenizer = hf
+
+    def bind(self, ctx: BindContext) -> None:
+        super().bind(ctx)
+        assert ctx.token_ids is not None
+        for seg in ctx.segments:
+            specials = set(ctx.token_ids.ids(seg.expert).values())
+            ids = [i for i in range(self.tokenizer.vocab_size) if i not in specials]
+            ids.append(ctx.token_ids.id(seg.expert, tk.SILENCE))
+            self._allowed[seg.name] = torch.tensor(sorted(ids))
+
+    def id_ranges(self) -> dict[str, list[tuple[int, int, str]]]:
+        out: dict[str, list[tuple[int, int, str]]] = {}
+        for seg in self.ctx.segments:
+            out.setdefault(seg.expert, []).extend((lo, hi, "text") for lo, hi in self._runs)
+        return out
+
+    @property
+    def pipeline(self) -> Pipeline:
+        return Pipeline(
+            (
+                Step(
+                    "bpe",
+                    self.tokenizer.encode,
+                    lambda ids: self.tokenizer.decode(list(ids)),
+                    f"{type(self.tokenizer).__name__}, {self.tokenizer.vocab_size} ids",
+                ),
+            )
+        )
+
+    # ---- prompt -------------------------------------------------------------------------------
+    def prompt_ids(self, task: str) -> list[int]:
+        """Token ids of the system prompt for ``task`` (``default``, ``asr``, ``qa``, ``vqa``)."""
+        if task not in self.prompts:
+            raise ModalityError(
+                f"no system prompt for task {task!r}; known: {sorted(self.prompts)}"
+            )
+        return list(self.tokenizer.encode(self.prompts[task]))
+
+    # ---- output -------------------------------------------------------------------------------
+    def allowed_ids(self, segment: Segment) -> torch.Tensor | None:
+        return self._allowed[segment.name]
+
+    def stop_markers(self, segment: Segment) -> tuple[str, ...]:
+        return (tk.SILENCE,)
+
+    def decode(self, segment: Segment, ids: Sequence[int]) -> Decoded:
+        """Content ids (markers included) -> the words said; ``ended`` when ``<|silence|>``
+        follows words (the answer's last chunk)."""
+        table = self.ctx.token_ids
+        assert table is not None
+        silence = table.id(segment.expert, tk.SILENCE)
+        out = Decoded(list(int(i) for i in ids))
+        words: list[int] = []
+        saw_silence, after = False, 0
+        for i in out.ids:
+            if i == silence:
+                if saw_silence:
+                    out.problems.append(f"text: repeated {tk.SILENCE}")
+                saw_silence = True
+                continue
+            special = table.token(segment.expert, i)
+            if special is not None:
+                out.problems.append(f"text: unexpected special token {special} dropped")
+                continue
+            if saw_silence:
+                after += 1
+                continue
+            words.append(i)
+        if after:
+            out.problems.append(f"text: {after} id(s) after {tk.SILENCE} ignored")
+        if not words and not saw_silence:
+            out.problems.append(
+                f"text: empty segment (neither ids nor {tk.SILENCE}); read as silence"
+            )
+        if segment.budget is not None and len(words) + saw_silence > segment.budget:
+            out.problems.append(
+                f"text: {len(words) + saw_silence} tokens exceed the budget of {segment.budget}"
+            )
+        try:
+            out.words = self.tokenizer.decode(words).strip() if words else ""
+        except Exception as exc:  # noqa: BLE001 - never raise inside a streaming session
+            out.problems.append(f"text: decode failed: {type(exc).__name__}: {exc}")
+        out.value = words
+        out.is_fill = not words
+        out.ended = bool(words) and saw_silence
+        return out
+
+
+def _runs(ids: list[int]) -> list[tuple[int, int]]:
+    """Sorted ids -> contiguous ``(first, last)`` runs."""
+    runs: list[tuple[int, int]] = []
+    for i in ids:
+        if runs and runs[-1][1] == i - 1:
+            runs[-1] = (runs[-1][0], i)
+        else:
+            runs.append((i, i))
+    return runs
