@@ -87,7 +87,7 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
     from sa_moe.build import build, parameter_counts
 
     console = console or _console()
-    system = build(cfg, parts=("model", "layout", "encoders", "modalities"))
+    system = build(cfg, parts=("model", "tokenizers", "encoders", "modalities", "layout"))
     counts = parameter_counts(system)
     console.print(
         f"[bold]experiment[/] {cfg.get('name')}   [bold]size[/] {cfg.size.name}   "
@@ -156,7 +156,7 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
         "history",
     ):
         routing.add_column(col)
-    ids = system.special_token_ids
+    ids = system.token_ids
     for seg in layout.all_segments:
         table = ids.by_expert[seg.expert]
         routing.add_row(

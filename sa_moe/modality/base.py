@@ -176,6 +176,13 @@ class Modality:
     def reset(self, batch_size: int) -> None:
         """Forget the streaming state; a stream of ``batch_size`` items starts."""
 
+    def get_streaming_state(self) -> Any:
+        """A copy of the streaming state (for ``DuplexSession.snapshot``); None when stateless."""
+        return None
+
+    def set_streaming_state(self, state: Any) -> None:
+        """Restore what ``get_streaming_state`` returned."""
+
     def encode(self, segment: Segment, raw: Any, *, block: int) -> list[Content]:
         """One block of the raw stream [B, ...] -> content per item (ids or [n, hidden])."""
         raise ModalityError(

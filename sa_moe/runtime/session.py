@@ -187,6 +187,18 @@ class DuplexSession:
         for _, mod, _ in self.inputs:
             mod.reset(b)
 
+    def snapshot(self) -> tuple[StreamState, list[Any]]:
+        """The whole streaming state (cache, queues, behaviour, every modality's state), copied:
+        ``restore`` it to continue from here again."""
+        return self.state.fork(), [mod.get_streaming_state() for _, mod, _ in self.inputs]
+
+    def restore(self, snap: tuple[StreamState, list[Any]]) -> None:
+        """Continue from a ``snapshot`` (which stays usable for another restore)."""
+        state, mods = snap
+        self.state = state.fork()
+        for (_, mod, _), m in zip(self.inputs, mods, strict=True):
+            mod.set_streaming_state(m)
+
     @property
     def block(self) -> int:
         return self.state.block

@@ -1,4 +1,4 @@
-"""The interleaved time-block format: layout as data, timelines, builder, parser, history windows."""
+"""The interleaved time-block format: layout as data, timelines, builder, history windows."""
 
 from sa_moe.sequence.builder import (
     IGNORE_INDEX,
@@ -6,7 +6,6 @@ from sa_moe.sequence.builder import (
     SequenceBatch,
     SequenceBuilder,
     SequenceBuildError,
-    dummy_action_ids,
 )
 from sa_moe.sequence.history import HistoryPolicy
 from sa_moe.sequence.layout import (
@@ -23,7 +22,6 @@ from sa_moe.sequence.layout import (
     prompt_segment,
 )
 from sa_moe.sequence.modality import PRESET_SPECS, ModalitySpec
-from sa_moe.sequence.parser import BlockParse, BlockParser
 from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline, text_blocks
 from sa_moe.sequence.tokens import PAPER_NAMES, SpecialTokenError, SpecialTokenIds
 
@@ -36,8 +34,6 @@ __all__ = [
     "PAPER_NAMES",
     "SYSTEM_PROMPTS",
     "BlockEvents",
-    "BlockParse",
-    "BlockParser",
     "EmbedSource",
     "EpisodeTimeline",
     "HistoryPolicy",
@@ -50,7 +46,6 @@ __all__ = [
     "SpecialTokenError",
     "SpecialTokenIds",
     "TimeBlockLayout",
-    "dummy_action_ids",
     "layout_048s",
     "layout_1s",
     "layout_preset",

@@ -152,7 +152,7 @@ class SequenceBuilder:
     """Builds ``SequenceBatch``es from ``EpisodeTimeline``s for one layout and its token ids.
 
     fill_ids: segment name -> ids (expert vocabulary) that stand in for an absent segment with
-        ``fill="dummy_action"`` (see ``dummy_action_ids``).
+        ``fill="dummy_action"`` (the segment's modality encodes them: ``System.fill_ids``).
     padding_side: ``"right"`` (training) or ``"left"`` (batched generation).
     pad_id: input id written at padding and embedding slots.
     apply_history: drop rows outside the history windows (True: the inference context).
@@ -528,29 +528,6 @@ class SequenceBuilder:
         return embeds, sources
 
 
-def dummy_action_ids(
-    segment: Segment,
-    encode: Callable[[np.ndarray], Sequence[int]],
-    to_expert: Callable[[Sequence[int]], Sequence[int]],
-    normalize: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> list[int]:
-    """Expert ids of the segment's dummy action chunk (``fill_value`` repeated ``budget`` frames).
-
-    encode: normalised chunk [T, D] -> FAST ids (``FastActionTokenizer.encode``); to_expert: FAST
-    ids -> expert ids (``FastVocabMapping.to_expert``); normalize: raw -> [-1, 1] (the released
-    code normalises ``[0,0,0,0,0,0,-1]`` with the dataset quantiles before encoding).
-    """
-    if segment.fill_value is None or segment.budget is None:
-        raise SequenceBuildError(
-            f"dummy_action_ids: segment {segment.name!r} needs fill_value and a frame budget"
-        )
-    chunk = np.tile(np.asarray(segment.fill_value, dtype=np.float64), (segment.budget, 1))
-    if normalize is not None:
-        chunk = np.asarray(normalize(chunk), dtype=np.float64)
-    fast = [int(i) for i in encode(chunk)]
-    return [int(i) for i in to_expert(fast)]
-
-
 __all__ = [
     "IGNORE_INDEX",
     "PAD_BLOCK",
@@ -560,5 +537,4 @@ __all__ = [
     "SequenceBatch",
     "SequenceBuildError",
     "SequenceBuilder",
-    "dummy_action_ids",
 ]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from sa_moe.build import BuildError, build, parameter_counts
 from sa_moe.conf import compose, experiment_names
-from sa_moe.sequence.builder import SequenceBuilder
+from sa_moe.runtime import BlockInput, DuplexSession
 from sa_moe.sequence.timeline import BlockEvents, EpisodeTimeline
 
 # experiment -> (experts in route order, block seconds, expert of each block segment in order
@@ -59,6 +60,18 @@ EXPECTED = {
 }
 
 
+#: the two-block loss of each experiment at size=tiny (torch 2.13 CPU, fp32)
+LOSS = {
+    "dense": 7.940442,
+    "ellsa": 7.931893,
+    "ellsa_block048": 7.953778,
+    "ellsa_calvin": 7.948677,
+    "ellsa_encoder_swap": 7.948554,
+    "ellsa_sta": 7.931343,
+    "ellsa_sva": 7.958877,
+}
+
+
 def test_every_shipped_experiment_has_expectations() -> None:
     assert sorted(EXPECTED) == experiment_names()
 
@@ -76,16 +89,18 @@ def _two_block_forward(system) -> torch.Tensor:
         system.experts[layout.segment("speech_in").expert].hidden_size,
     )
     action_expert = layout.segment("action_out").expert
-    start = system.special_token_ids.id(action_expert, "<|action_start|>")
+    start = system.token_ids.id(action_expert, "<|action_start|>")
     blocks = [
         BlockEvents(
-            speech=emb[b * per_block : (b + 1) * per_block].detach(),
-            text_ids=[5, 6, 7],
-            action_ids=[start - 1, start - 2],
+            {
+                "speech_in": emb[b * per_block : (b + 1) * per_block].detach(),
+                "text_out": [5, 6, 7],
+                "action_out": [start - 1, start - 2],
+            }
         )
         for b in range(2)
     ]
-    batch = SequenceBuilder(layout, system.special_token_ids).build(
+    batch = system.sequence_builder().build(
         EpisodeTimeline(blocks, prompt_ids=[1, 2])
     )
     out = system.model(**batch.model_inputs())
@@ -118,7 +133,15 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
     assert sum(counts[n] for n in experts) == sum(p.numel() for p in system.model.parameters())
     torch.manual_seed(0)
     loss = _two_block_forward(system)
-    assert torch.isfinite(loss) and 3.0 < loss.item() < 12.0  # about ln(vocab) for random weights
+    # pinned: random-init experts from their seeds, one fixed input (changes only when a model,
+    # a tokenizer, the layout or the vocabulary placement changes, which must be deliberate)
+    assert loss.item() == pytest.approx(LOSS[experiment], rel=1e-4), loss.item()
+    # ... and every experiment streams: one block through a duplex session
+    session = DuplexSession(system, max_action_tokens=4)
+    rng = np.random.default_rng(0)
+    obs = {k: rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for k in session.observation_keys}
+    out = session.step(BlockInput(np.zeros(speech.block.block_samples, np.float32), obs))
+    assert set(out.items[0].outputs) == {s.name for s in system.layout.output_segments}
 
 
 def test_block048_budgets() -> None:
@@ -266,5 +289,6 @@ def test_refs_name_what_was_built() -> None:
         build(cfg, parts=("model", "encoders", "modalities"))
     assert str(info.value).startswith(
         "encoders.speech_frontend._refs_.encoder: 'encoders.speach' is not built (yet); refs name an "
-        "object built earlier: experts.speech, experts.action, encoders.speech"
+        "object built earlier: experts.speech, experts.action, tokenizers.text, tokenizers.image, "
+        "tokenizers.action, encoders.speech"
     )

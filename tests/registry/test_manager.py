@@ -17,9 +17,11 @@ from sa_moe.registry import (
     hookimpl,
     lookup,
 )
+from sa_moe.registry.errors import PluginLoadError
 
 GOOD = """
 from sa_moe.registry import hookimpl
+from sa_moe.registry.errors import PluginLoadError
 LOADS = []
 LOADS.append(1)
 
@@ -208,9 +210,7 @@ def test_unknown_kind_did_you_mean_and_plural_aliases() -> None:
     assert pm.registry("modalities") is pm.registry("modality")
 
 
-def test_builtin_modules_missing_are_skipped_existing_broken_ones_reported(
-    tmp_path, monkeypatch
-) -> None:
+def test_a_missing_builtin_is_an_error_a_broken_one_is_reported(tmp_path, monkeypatch) -> None:
     (tmp_path / "probe_builtin_broken.py").write_text("raise ValueError('bad constant')\n")
     (tmp_path / "probe_builtin_ok.py").write_text(
         "from sa_moe.registry import hookimpl\n"
@@ -218,18 +218,16 @@ def test_builtin_modules_missing_are_skipped_existing_broken_ones_reported(
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     pm = PluginManager(
-        builtins=(
-            "probe_builtin_missing",
-            "sa_moe.no_such_pkg.plugin",
-            "probe_builtin_broken",
-            "probe_builtin_ok",
-        ),
-        autoload_entry_points=False,
+        builtins=("probe_builtin_broken", "probe_builtin_ok"), autoload_entry_points=False
     )
     assert pm.available("task") == ["probe_task"]
     assert [(p.plugin, p.package, p.error) for p in pm.problems] == [
         ("probe_builtin_broken", "sa-moe", "ValueError: bad constant")
     ]
+    for missing in ("probe_builtin_missing", "sa_moe.no_such_pkg.plugin"):
+        pm = PluginManager(builtins=(missing, "probe_builtin_ok"), autoload_entry_points=False)
+        with pytest.raises(PluginLoadError, match=f"built-in plugin module '{missing}' does not exist"):
+            pm.available("task")
     for m in ("probe_builtin_broken", "probe_builtin_ok"):
         sys.modules.pop(m, None)
 

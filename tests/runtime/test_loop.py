@@ -8,7 +8,7 @@ from sa_moe.plugins.speech.tts import EspeakSynthesizer
 from sa_moe.runtime import DuplexSession
 from sa_moe.runtime.loop import Utterance, place_speech, run_episode, write_outputs
 
-from .conftest import make_parts
+from .conftest import make_system
 from .test_session import _always_cancel
 
 
@@ -32,8 +32,7 @@ def test_place_speech_puts_utterances_at_their_times(synth):
 
 
 def test_env_loop_runs_and_writes_record_timeline_and_video(fast_tok, synth, tmp_path):
-    parts = make_parts(fast_tok)
-    session = DuplexSession(parts, max_action_tokens=10)
+    session = DuplexSession(make_system(fast_tok), max_action_tokens=10)
     env = TabletopEnv("spatial", 0, image_size=64)
     try:
         rec, frames = run_episode(
@@ -58,13 +57,16 @@ def test_env_loop_runs_and_writes_record_timeline_and_video(fast_tok, synth, tmp
     assert paths["timeline"].stat().st_size > 1000
     import imageio.v3 as iio
 
-    assert iio.imread(paths["video"]).shape[0] == 4
+    gif = iio.imread(paths["video"], index=None)  # GIF writers merge identical frames
+    distinct = {f.tobytes() for f in frames}
+    assert 1 <= gif.shape[0] <= 4 and gif.shape[0] == len(distinct)
 
 
 def test_action_cancelled_holds_the_arm_in_the_simulator(fast_tok, synth):
-    parts = make_parts(fast_tok)
-    _always_cancel(parts)
-    session = DuplexSession(parts, max_action_tokens=10)
+    system = make_system(fast_tok)
+    system.tokenizers["text"] = system.modalities["text"].tokenizer
+    _always_cancel(system)
+    session = DuplexSession(system, max_action_tokens=10)
     env = TabletopEnv("spatial", 0, image_size=64)
     positions = []
     try:

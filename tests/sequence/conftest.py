@@ -61,3 +61,35 @@ def render_labels(batch: SequenceBatch, table: SpecialTokenIds, item: int = 0) -
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
+
+
+# ---- ELLSA-layout shorthands for the builder tests (segment names of the 1 s / 0.48 s presets)
+def ev(speech=None, images=None, text_ids=(), silence=False, action_ids=None, extra=None, **kw):
+    """BlockEvents for the presets' segments: speech_in, image_*, text_out, action_out."""
+    from sa_moe.sequence import BlockEvents
+    from sa_moe.sequence import tokens as tk
+
+    content = {}
+    if speech is not None:
+        content["speech_in"] = speech
+    content.update(images or {})
+    text = [int(i) for i in text_ids]
+    if silence or not text:
+        text.append(tk.SILENCE)
+    content["text_out"] = text
+    if action_ids is not None:
+        content["action_out"] = action_ids
+    content.update(extra or {})
+    return BlockEvents(content, **kw)
+
+
+def from_parts(num_blocks, *, speech=None, images=None, actions=None, **kw):
+    """EpisodeTimeline.from_parts with the presets' segment names."""
+    from sa_moe.sequence import EpisodeTimeline
+
+    content = dict(images or {})
+    if speech is not None:
+        content["speech_in"] = speech
+    if actions is not None:
+        content["action_out"] = actions
+    return EpisodeTimeline.from_parts(num_blocks, content=content, **kw)

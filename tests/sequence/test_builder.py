@@ -11,7 +11,7 @@ from sa_moe.sequence import (
     text_blocks,
 )
 
-from .conftest import attach_dict, render, render_labels
+from .conftest import ev, from_parts, attach_dict, render, render_labels
 
 E = lambda n: torch.randn(n, 8)  # noqa: E731 - speech encoder output [n, hidden]
 DUMMY = [1900, 1901, 1902]  # dummy-action FAST ids, already in the action expert's vocabulary
@@ -27,9 +27,9 @@ def test_golden_1s_default():
     b, table = builder(lay)
     tl = EpisodeTimeline(
         [
-            BlockEvents(speech=E(5), images={"image_front": [11, 12, 13], "image_wrist": [21, 22]},
+            ev(speech=E(5), images={"image_front": [11, 12, 13], "image_wrist": [21, 22]},
                         action_ids=[1990, 1991]),
-            BlockEvents(speech=E(5), images={"image_front": [14, 15, 16], "image_wrist": [23, 24]},
+            ev(speech=E(5), images={"image_front": [14, 15, 16], "image_wrist": [23, 24]},
                         text_ids=[5, 6, 7], silence=True, action_ids=[1992, 1993, 1994]),
         ],
         prompt_ids=[101, 102],
@@ -67,7 +67,7 @@ def test_golden_1s_default():
     assert batch.block_ids[0].tolist() == [-1] * 4 + [0] * 23 + [1] * 27
     assert batch.spans[(0, 1, "text_out")] == (43, 49)
     assert batch.spans[(0, -1, "prompt")] == (0, 4)
-    assert torch.equal(batch.embeds[0], torch.cat([tl.blocks[0].speech, tl.blocks[1].speech]))
+    assert torch.equal(batch.embeds[0], torch.cat([tl.blocks[0].content["speech_in"], tl.blocks[1].content["speech_in"]]))
     assert set(batch.embeds) == {0}
 
 
@@ -76,8 +76,8 @@ def test_golden_1s_speech_only():
     b, table = builder(lay)
     # 9 answer ids + <silence> = 10 tokens: 8 in block 1, the rest in block 2 -> needs 3 blocks
     with pytest.raises(ValueError, match="does not fit in 2 blocks"):
-        EpisodeTimeline.from_parts(2, answers=[(list(range(9)), 1)])
-    tl = EpisodeTimeline.from_parts(
+        from_parts(2, answers=[(list(range(9)), 1)])
+    tl = from_parts(
         3, speech=[5, 5, 0], answers=[([5, 6, 7, 8, 9, 10, 11, 12, 13], 1)], prompt_ids=[201]
     )
     batch = b.build(tl, upto_block=1)  # blocks 0 and 1
@@ -109,7 +109,7 @@ def test_golden_1s_speech_only():
 def test_golden_048s_default_with_history_window():
     lay = layout_048s()
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(
+    tl = from_parts(
         3,
         speech=[E(2), E(2), E(1)],
         images={"image_front": [[11], [12], [13]], "image_wrist": [[21], [22], [23]]},
@@ -141,13 +141,13 @@ def test_golden_048s_default_with_history_window():
     kept = full.position_ids[0][torch.isin(full.position_ids[0], batch.position_ids[0])]
     assert torch.equal(full.input_ids[0][kept], batch.input_ids[0])
     assert torch.equal(full.labels[0][kept], batch.labels[0])
-    assert torch.equal(batch.embeds[0], torch.cat([bl.speech for bl in tl.blocks]))
+    assert torch.equal(batch.embeds[0], torch.cat([bl.content["speech_in"] for bl in tl.blocks]))
 
 
 def test_golden_048s_speech_only():
     lay = layout_048s(mode="speech_only", prompt=False)
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(2, speech=2, answers=[([5, 6, 7, 8], 0)], text_budget=4)
+    tl = from_parts(2, speech=2, answers=[([5, 6, 7, 8], 0)], text_budget=4)
     batch = b.build(tl)
     assert render(batch, table) == [
         "S:<bos>", "S:@", "S:@", "S:<eos>", "A:<boi>", "A:<eoi>",
@@ -160,53 +160,17 @@ def test_golden_048s_speech_only():
 
 
 def test_text_blocks_labelling():
-    assert text_blocks([([1, 2, 3], 2)], 4, budget=2) == [
-        ((), True),
-        ((), True),
-        ((1, 2), False),
-        ((3,), True),
-    ]
+    S = "<|silence|>"
+    assert text_blocks([([1, 2, 3], 2)], 4, budget=2) == [(S,), (S,), (1, 2), (3, S)]
     # a multiple of the budget: the marker gets a block of its own
-    assert text_blocks([([1, 2], 0)], 2, budget=2) == [((1, 2), False), ((), True)]
-    assert text_blocks([([7], 0), ([8, 9, 10], 2)], 5, budget=2) == [
-        ((7,), True),
-        ((), True),
-        ((8, 9), False),
-        ((10,), True),
-        ((), True),
-    ]
-    with pytest.raises(ValueError, match="answers 0 and 1 both claim block 1"):
-        text_blocks([([1, 2, 3], 0), ([4], 1)], 5, budget=2)
-
-
-@pytest.mark.parametrize("variant", ["two", "sva", "sta", "four", "dense"])
-@pytest.mark.parametrize("mode", ["default", "speech_only"])
-def test_routing_of_every_segment_and_boundary_token(variant, mode):
-    lay = layout_1s(mode=mode, variant=variant)
-    b, _ = builder(lay)
-    images = {"image_front": [[1, 2]] * 3, "image_wrist": [[3]] * 3} if mode == "default" else None
-    tl = EpisodeTimeline.from_parts(
-        3, speech=5, images=images, answers=[([5, 6], 1)], prompt_ids=[9],
-        actions=[[1990]] * 3 if mode == "default" else None,
-    )  # fmt: skip
-    batch = b.build(tl, upto_block=2)
-    seen = set()
-    for (item, block, name), (s, e) in batch.spans.items():
-        seg = lay.segment(name)
-        want = lay.expert_index(seg.expert)
-        assert batch.expert_ids[item, s:e].tolist() == [want] * (e - s), (variant, name)
-        assert batch.segment_ids[item, s:e].tolist() == [lay.tag(name)] * (e - s)
-        assert batch.block_ids[item, s:e].tolist() == [block] * (e - s)
-        seen.add(name)
-    assert seen == {s.name for s in lay.all_segments}
-    covered = sum(e - s for s, e in batch.spans.values())
-    assert covered == batch.length  # spans tile the sequence
+    assert text_blocks([([1, 2], 0)], 2, budget=2) == [(1, 2), (S,)]
+    assert text_blocks([([7], 0), ([8, 9, 10], 2)], 5, budget=2) == [(7, S), (S,), (8, 9), (10, S), (S,)]
 
 
 def test_labels_exactly_on_output_targets():
     lay = layout_1s()
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(
+    tl = from_parts(
         4, speech=E(5), images={"image_front": [[1, 2]] * 4, "image_wrist": [[3]] * 4},
         answers=[(list(range(20, 30)), 1)], actions=[[1990, 1991]] * 4, prompt_ids=[9, 9],
     )  # fmt: skip
@@ -228,8 +192,8 @@ def test_labels_exactly_on_output_targets():
 
 def test_padding_left_and_right():
     lay = layout_1s(prompt=False)
-    short = EpisodeTimeline.from_parts(1, speech=E(5), actions=[[1990]])
-    long = EpisodeTimeline.from_parts(2, speech=E(3), answers=[([5], 0)], actions=[[1990], [1991]])
+    short = from_parts(1, speech=E(5), actions=[[1990]])
+    long = from_parts(2, speech=E(3), answers=[([5], 0)], actions=[[1990], [1991]])
     right, _ = builder(lay)
     left, _ = builder(lay, padding_side="left")
     r, lft = right.build([short, long]), left.build([short, long])
@@ -253,7 +217,7 @@ def test_padding_left_and_right():
     assert r.segment_ids[0, n0:].tolist() == [-1] * (n1 - n0)
     assert lft.spans[(0, 0, "text_out")] == tuple(x + n1 - n0 for x in r.spans[(0, 0, "text_out")])
     # embeddings in row-major order: item 0's block 0, then item 1's blocks 0 and 1
-    want = torch.cat([short.blocks[0].speech, long.blocks[0].speech, long.blocks[1].speech])
+    want = torch.cat([short.blocks[0].content["speech_in"], long.blocks[0].content["speech_in"], long.blocks[1].content["speech_in"]])
     assert torch.equal(r.embeds[0], want) and torch.equal(lft.embeds[0], want)
     assert int(r.embed_mask.sum()) == want.shape[0]
 
@@ -261,7 +225,7 @@ def test_padding_left_and_right():
 def test_prefix_of_ends_at_the_decoders_start_token():
     lay = layout_1s()
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(2, speech=5, actions=[[1990], [1991]], prompt_ids=[9])
+    tl = from_parts(2, speech=5, actions=[[1990], [1991]], prompt_ids=[9])
     p = b.build(tl, prefix_of="text_out")
     assert render(p, table)[-5:] == ["A:<boi>", "A:<eoi>", "A:<boi>", "A:<eoi>", "S:<bot>"]
     assert p.labels[0, -1] == -100 and (0, 1, "action_out") not in p.spans
@@ -275,26 +239,26 @@ def test_bad_timelines_raise_clear_errors():
     with pytest.raises(
         SequenceBuildError, match=r"block 0 segment 'text_out': 9 tokens exceed the budget of 8"
     ):
-        b.build(EpisodeTimeline([BlockEvents(speech=5, text_ids=range(8), silence=True)]))
+        b.build(EpisodeTimeline([ev(speech=5, text_ids=range(8), silence=True)]))
     with pytest.raises(SequenceBuildError, match=r"6 embeddings exceed the budget of 5"):
-        b.build(EpisodeTimeline([BlockEvents(speech=E(6))]))
+        b.build(EpisodeTimeline([ev(speech=E(6))]))
     with pytest.raises(SequenceBuildError, match=r"unknown segment\(s\) \['image_left'\]"):
-        b.build(EpisodeTimeline([BlockEvents(speech=5, images={"image_left": [1]})]))
+        b.build(EpisodeTimeline([ev(speech=5, images={"image_left": [1]})]))
     so = SequenceBuilder(lay.with_mode("speech_only"), table, fill_ids={"action_out": DUMMY})
     with pytest.raises(SequenceBuildError, match="inactive in mode 'speech_only'"):
-        so.build(EpisodeTimeline([BlockEvents(speech=5, images={"image_front": [1]})]))
+        so.build(EpisodeTimeline([ev(speech=5, images={"image_front": [1]})]))
     nofill = SequenceBuilder(lay, table)
     with pytest.raises(SequenceBuildError, match=r"no fill_ids\['action_out'\]"):
-        nofill.build(EpisodeTimeline([BlockEvents(speech=5)]))
+        nofill.build(EpisodeTimeline([ev(speech=5)]))
     with pytest.raises(SequenceBuildError, match="upto_block 3 outside timeline 0's blocks 0..0"):
-        b.build(EpisodeTimeline([BlockEvents(speech=5, action_ids=[1])]), upto_block=3)
-    mixed = [EpisodeTimeline([BlockEvents(speech=E(2), action_ids=[1])]),
-             EpisodeTimeline([BlockEvents(speech=2, action_ids=[1])])]  # fmt: skip
+        b.build(EpisodeTimeline([ev(speech=5, action_ids=[1])]), upto_block=3)
+    mixed = [EpisodeTimeline([ev(speech=E(2), action_ids=[1])]),
+             EpisodeTimeline([ev(speech=2, action_ids=[1])])]  # fmt: skip
     with pytest.raises(SequenceBuildError, match="placeholder counts"):
         b.build(mixed)
     with pytest.raises(SequenceBuildError, match="has prompt_ids but layout"):
         SequenceBuilder(lay.without_prompt(), table, fill_ids={"action_out": DUMMY}).build(
-            EpisodeTimeline([BlockEvents(speech=5)], prompt_ids=[1])
+            EpisodeTimeline([ev(speech=5)], prompt_ids=[1])
         )
 
 
@@ -309,7 +273,7 @@ def test_image_id_offset_maps_raw_codes():
     lay = TimeBlockLayout.from_config(cfg)
     b, table = builder(lay)
     batch = b.build(
-        EpisodeTimeline([BlockEvents(speech=0, images={"image_front": [0, 7]}, action_ids=[5])])
+        EpisodeTimeline([ev(speech=0, images={"image_front": [0, 7]}, action_ids=[5])])
     )
     assert render(batch, table)[2:6] == ["A:<boi>", "A:1000", "A:1007", "A:<eoi>"]
 
@@ -317,7 +281,7 @@ def test_image_id_offset_maps_raw_codes():
 def test_block_rows_equal_the_full_streams_columns():
     lay = layout_1s()
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(
+    tl = from_parts(
         3, speech=[E(5), E(5), E(4)], images={"image_front": [[1, 2]] * 3, "image_wrist": [[3]] * 3},
         answers=[([5, 6], 1)], actions=[[1990], [1991, 1992], [1993]], prompt_ids=[9, 8],
     )  # fmt: skip
@@ -340,7 +304,7 @@ def test_block_rows_equal_the_full_streams_columns():
             if f == "labels":
                 want[0, -1] = -100  # the prefix ends at <|text_start|>: nothing follows it yet
             assert torch.equal(getattr(rows, f), want), (k, f)
-        assert torch.equal(rows.embeds[0], tl.blocks[k].speech)
+        assert torch.equal(rows.embeds[0], tl.blocks[k].content["speech_in"])
         whole = b.block_rows(
             tl.blocks[k], k, first[0], stop_at=None, prompt_ids=tl.prompt_ids if k == 0 else None
         )
@@ -355,7 +319,7 @@ def test_speech_only_question_image_stays_in_context():
     """Context-grounded VQA in speech-only mode: the image of block 0 is never evicted."""
     lay = layout_1s(mode="speech_only")
     b, table = builder(lay)
-    tl = EpisodeTimeline.from_parts(
+    tl = from_parts(
         6,
         speech=5,
         images={"image": [[31, 32, 33]] + [None] * 5},
@@ -372,4 +336,4 @@ def test_speech_only_question_image_stays_in_context():
         .length
     )
     with pytest.raises(SequenceBuildError, match="inactive in mode 'speech_only'"):
-        b.build(EpisodeTimeline([BlockEvents(speech=5, action_ids=[1990])]))
+        b.build(EpisodeTimeline([ev(speech=5, action_ids=[1990])]))

@@ -6,7 +6,7 @@ from sa_moe.model import Expert, SAMoE
 from sa_moe.sequence import EpisodeTimeline, HistoryPolicy, SequenceBuilder, layout_1s
 from sa_moe.sequence.layout import Segment, TimeBlockLayout
 
-from .conftest import attach_dict
+from .conftest import ev, from_parts, attach_dict
 
 
 def test_policy_windows_from_the_layout():
@@ -62,7 +62,7 @@ def test_builder_rows_equal_runtime_rows_after_eviction_metadata():
     """Simulate the runtime's cache metadata: append each block, evict with the same policy."""
     lay = layout_1s()
     table = attach_dict(lay)
-    tl = EpisodeTimeline.from_parts(
+    tl = from_parts(
         6, speech=5, images={"image_front": [[1, 2, 3]] * 6, "image_wrist": [[4]] * 6},
         answers=[(list(range(10, 22)), 2)], actions=[[1990 + b] * (b + 1) for b in range(6)],
         prompt_ids=[7, 8],
@@ -109,7 +109,7 @@ def tiny_model():
 
 
 def tiny_timeline(blocks=4):
-    return EpisodeTimeline.from_parts(
+    return from_parts(
         blocks, speech=[torch.randn(5, 32) for _ in range(blocks)],
         images={"image_front": [[1, 2, 3]] * blocks, "image_wrist": [[4, 5]] * blocks},
         answers=[([10, 11, 12, 13, 14, 15, 16, 17, 18], 1)] if blocks >= 3 else [([9], 0)], actions=[[70 + b, 71] for b in range(blocks)],
@@ -190,7 +190,7 @@ def test_custom_window_one_layout():
     lay = TimeBlockLayout(0.5, (seg, txt))
     table = attach_dict(lay.with_variant("dense"))
     b = SequenceBuilder(lay.with_variant("dense"), table)
-    tl = EpisodeTimeline.from_parts(3, images={"image": [[1], [2], [3]]}, text_budget=2)
+    tl = from_parts(3, images={"image": [[1], [2], [3]]}, text_budget=2)
     batch = b.build(tl)
     assert [(blk, n) for (_, blk, n) in batch.spans] == [
         (0, "text"),

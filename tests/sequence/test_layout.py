@@ -2,7 +2,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from transformers import LlamaConfig
 
@@ -18,7 +17,7 @@ from sa_moe.sequence import (
     layout_preset,
 )
 from sa_moe.sequence import tokens as tk
-from sa_moe.sequence.modality import BUILTIN_MODALITIES
+from sa_moe.sequence.modality import PRESET_SPECS, ModalitySpec
 
 from .conftest import DictVocab, attach_dict
 
@@ -150,7 +149,24 @@ def test_internal_names_cannot_be_confused_with_llm_bos_eos():
             "<|endoftext|>",
         )
     assert len(set(PAPER_NAMES.values())) == len(PAPER_NAMES) == 11
-    assert set(BUILTIN_MODALITIES) == {"speech", "image", "text", "action", "prompt"}
+    assert set(PRESET_SPECS) == {"speech", "image", "text", "action"}
+
+
+def test_a_segment_takes_its_modality_spec_and_refuses_disagreement():
+    touch = ModalitySpec("touch", "embeddings", "<|touch_start|>", "<|touch_end|>", unit="embeddings", role="touch")
+    cfg = {"block_seconds": 1.0, "segments": [{"name": "touch_in", "modality": "touch", "io": "input", "budget": 4}]}
+    lay = TimeBlockLayout.from_config(cfg, specs={"touch": touch})
+    seg = lay.segment("touch_in")
+    assert (seg.start_token, seg.end_token, seg.content, seg.expert) == (
+        "<|touch_start|>", "<|touch_end|>", "embeddings", "touch"
+    )
+    with pytest.raises(LayoutError, match="modality 'touch' has no spec here"):
+        TimeBlockLayout.from_config(cfg)
+    with pytest.raises(LayoutError, match="modality 'touch' is not registered"):
+        TimeBlockLayout.from_config(cfg, specs={"text": PRESET_SPECS["text"]})
+    bad = {**cfg, "segments": [{**cfg["segments"][0], "end_token": "<|touch_stop|>"}]}
+    with pytest.raises(LayoutError, match=r"end_token='<\|touch_stop\|>' disagrees with modality 'touch'"):
+        TimeBlockLayout.from_config(bad, specs={"touch": touch})
 
 
 def test_with_experts_by_role_and_by_segment():
@@ -168,13 +184,12 @@ def test_with_experts_by_role_and_by_segment():
 def test_hydra_configs_build_the_presets(name, preset):
     cfg = OmegaConf.load(CONF / f"{name}.yaml")
     assert TimeBlockLayout.from_config(cfg) == preset()
-    assert instantiate(cfg) == preset()
     cfg.variant = "sta"
-    assert instantiate(cfg) == preset(variant="sta")
+    assert TimeBlockLayout.from_config(cfg) == preset(variant="sta")
     so = OmegaConf.load(CONF / f"{name}_speech_only.yaml")
-    assert instantiate(so) == TimeBlockLayout.from_config(so) == preset(mode="speech_only")
+    assert TimeBlockLayout.from_config(so) == preset(mode="speech_only")
     so.variant = "dense"
-    assert instantiate(so) == preset(mode="speech_only", variant="dense")
+    assert TimeBlockLayout.from_config(so) == preset(mode="speech_only", variant="dense")
     plain = preset().to_config()
     assert TimeBlockLayout.from_config(plain) == preset()
 
@@ -193,7 +208,7 @@ def test_config_errors_name_the_problem():
     with pytest.raises(LayoutError, match="output segment must hold token ids"):
         TimeBlockLayout.from_config(bad)
     bad = {**cfg, "segments": [{"name": "touch", "modality": "touch", "io": "input"}]}
-    with pytest.raises(LayoutError, match=r"give \['content', 'start_token', 'end_token'\]"):
+    with pytest.raises(LayoutError, match="modality 'touch' has no spec here"):
         TimeBlockLayout.from_config(bad)
     with pytest.raises(LayoutError, match=r"not in experts=\['speech'\]"):
         TimeBlockLayout.from_config({**cfg, "experts": ["speech"]})
@@ -205,7 +220,9 @@ def test_plugin_modality_segment():
         "name": "touch_in", "modality": "touch", "io": "input", "budget": 3, "content": "ids",
         "start_token": "<|touch_start|>", "end_token": "<|touch_end|>", "role": "action",
     }  # fmt: skip
-    lay = TimeBlockLayout.from_config({**cfg, "segments": [*cfg["segments"], touch]})
+    spec = ModalitySpec("touch", "ids", "<|touch_start|>", "<|touch_end|>", role="action")
+    specs = {**PRESET_SPECS, "touch": spec}
+    lay = TimeBlockLayout.from_config({**cfg, "segments": [*cfg["segments"], touch]}, specs=specs)
     assert lay.segment("touch_in").expert == "action" and lay.tag("touch_in") == 6
     assert "<|touch_start|>" in lay.special_tokens_for("action")
 

@@ -16,3 +16,14 @@ encoders:
   speech_frontend:
     _refs_:
       expert: experts.dense
+# One vocabulary holds everything, so the ranges are laid out explicitly (sa_moe.build proves them
+# disjoint): text ids [0, 1173) and the special tokens after them, image ids [1216, 1471], FAST
+# ids [1536, 2559] (FAST id f -> 2559 - f). The tiny dense expert gets 2560 ids for that; at
+# size=paper set vocab.image_offset / vocab.fast_last_id to free rows of the checkpoint.
+size:
+  models:
+    speech_llm:
+      vocab_size: 2560
+vocab:
+  image_offset: 1216
+  fast_last_id: 2559

@@ -8,6 +8,7 @@ streaming state; ``reset(batch)`` starts new streams.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -57,6 +58,12 @@ class SpeechModality(Modality):
 
     def reset(self, batch_size: int) -> None:
         self.frontend.reset(batch_size)
+
+    def get_streaming_state(self) -> Any:
+        return copy.deepcopy(self.frontend._stream)
+
+    def set_streaming_state(self, state: Any) -> None:
+        self.frontend._stream = copy.deepcopy(state)
 
     def encode(self, segment: Segment, raw: Any, *, block: int) -> list[torch.Tensor]:
         audio = torch.as_tensor(np.asarray(raw), dtype=torch.float32)

@@ -68,8 +68,9 @@ class ImageModality(Modality):
                     expert.tokenizer.get_vocab()
                 )
             else:
+                # the vocabulary bounds are checked with every other range by attach_vocabulary
                 self.maps[seg.name] = ImageVocabMapping(
-                    int(self.offset), int(self.tokenizer.codebook_size), expert.vocab_size
+                    int(self.offset), int(self.tokenizer.codebook_size)
                 )
             self._role(seg)  # fail now for a segment without a camera
 

@@ -118,6 +118,7 @@ def test_action_convention_libero_delta_scaling():
         "robot0_eef_quat",
         "robot0_gripper_qpos",
         "robot0_gripper_qvel",
+        "robot0_gripper_force_torque",
     }
     env.close()
 
@@ -453,3 +454,28 @@ def test_missing_osmesa_is_a_clear_error():
     assert last.startswith("sa_moe.plugins.envs.base.EnvError: tabletop:"), last
     assert "osmesa" in last.lower() and "apt-get install libosmesa6" in last
     assert "image_size=None" in last or "unset MUJOCO_GL" in last
+
+def test_gripper_force_torque_reads_contact_during_a_grasp():
+    """robot0_gripper_force_torque: [substeps, 6] float32 per step; zero in free air, about 2 N
+    of vertical contact force while the scripted expert holds the bowl (the held body is carried
+    kinematically and the pads' opposite squeeze forces cancel in the sum)."""
+    from sa_moe.plugins.envs.tabletop.env import FORCE_TORQUE_KEY
+
+    env = TabletopEnv(suite="spatial", task=0, image_size=None)
+    obs, _ = env.reset(seed=0)
+    assert obs[FORCE_TORQUE_KEY].shape == (5, 6) and obs[FORCE_TORQUE_KEY].dtype == np.float32
+    assert env.observation_rates == {FORCE_TORQUE_KEY: 100.0}
+    policy = env.scripted_expert()
+    peak_free, peak_held = 0.0, 0.0
+    for _ in range(200):
+        obs, _, done, trunc, info = env.step(policy(obs))
+        mag = float(np.abs(obs[FORCE_TORQUE_KEY]).max())
+        if info["held"] is None and env.tcp_pos()[2] > 0.15:
+            peak_free = max(peak_free, mag)
+        if info["held"] is not None:
+            peak_held = max(peak_held, mag)
+        if done or trunc:
+            break
+    env.close()
+    assert peak_free == 0.0
+    assert 0.5 < peak_held < 50.0

@@ -6,6 +6,7 @@ from sa_moe.plugins.speech.transformer import (
     CausalTransformerEncoder,
     build_causal_transformer_encoder,
 )
+from sa_moe.plugins.speech.modality import SpeechModality
 from sa_moe.plugins.speech.tts import EspeakSynthesizer
 from sa_moe.registry import available, lookup
 
@@ -14,7 +15,8 @@ def test_registered_under_the_configured_names():
     assert {"mamba_streaming", "causal_transformer"} <= set(available("encoder"))
     assert lookup("encoder", "mamba_streaming") is build_mamba_encoder
     assert lookup("encoder", "causal_transformer") is build_causal_transformer_encoder
-    assert lookup("synthesizer", "espeak") is EspeakSynthesizer
+    assert lookup("voice", "espeak") is EspeakSynthesizer
+    assert lookup("modality", "speech") is SpeechModality
     assert lookup("encoder", "speech_frontend") is SpeechFrontEnd
 
 

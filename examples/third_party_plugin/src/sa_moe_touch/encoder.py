@@ -32,17 +32,10 @@ class ForceTorqueEncoder(nn.Module):
         torque_scale: float = 2.0,
     ) -> None:
         super().__init__()
-        samples = rate_hz * block_seconds
-        if abs(samples - round(samples)) > 1e-6 or round(samples) % embeddings_per_block:
-            raise ValueError(
-                f"ForceTorqueEncoder: a {block_seconds} s block at {rate_hz} Hz has {samples:g} "
-                f"samples, which {embeddings_per_block} windows cannot split evenly; choose "
-                "embeddings_per_block dividing the samples per block"
-            )
         self.channels = channels
-        self.samples_per_block = round(samples)
+        self.block_seconds = float(block_seconds)
         self.embeddings_per_block = embeddings_per_block
-        self.window = self.samples_per_block // embeddings_per_block
+        self.set_rate(rate_hz)
         scale = torch.full((channels,), float(force_scale))
         scale[3:] = float(torque_scale)
         self.register_buffer("scale", scale, persistent=False)
@@ -50,6 +43,19 @@ class ForceTorqueEncoder(nn.Module):
             nn.Linear(channels * STATS, hidden), nn.GELU(), nn.Linear(hidden, out_dim)
         )
         self.out_dim = out_dim
+
+    def set_rate(self, rate_hz: float) -> None:
+        """Readings per second of the stream (the env's); recomputes the window."""
+        samples = rate_hz * self.block_seconds
+        if abs(samples - round(samples)) > 1e-6 or round(samples) % self.embeddings_per_block:
+            raise ValueError(
+                f"ForceTorqueEncoder: a {self.block_seconds} s block at {rate_hz} Hz has "
+                f"{samples:g} samples, which {self.embeddings_per_block} windows cannot split "
+                "evenly; choose embeddings_per_block dividing the samples per block"
+            )
+        self.rate_hz = float(rate_hz)
+        self.samples_per_block = round(samples)
+        self.window = self.samples_per_block // self.embeddings_per_block
 
     def forward(self, readings: torch.Tensor) -> torch.Tensor:
         """readings [B, S, channels] (S a multiple of the window) -> embeddings [B, S / window, out_dim]."""

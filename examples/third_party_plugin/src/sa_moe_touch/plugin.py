@@ -13,8 +13,8 @@ from sa_moe.registry import hookimpl
 def sa_moe_register_modalities(register):
     register(
         "touch",
-        "sa_moe_touch.modality:TOUCH",
-        description="6-axis force/torque input: encoder embeddings, <|touch_start|>..<|touch_end|>",
+        "sa_moe_touch.modality:TouchModality",
+        description="gripper force/torque series in: encoder embeddings, <|touch_start|>..<|touch_end|>",
     )
 
 
