@@ -15,10 +15,8 @@ import argparse
 import numpy as np
 import torch
 
-from sa_moe.build import build
-from sa_moe.conf import compose
-from sa_moe.plugins.speech.tts import EspeakSynthesizer
-from sa_moe.runtime import STAGES, DuplexSession, parts_from_system
+from sa_moe.builders import ellsa
+from sa_moe.runtime import STAGES, DuplexSession
 from sa_moe.runtime.loop import Utterance, run_episode
 
 
@@ -28,18 +26,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = compose(
-        [
-            "experiment=ellsa",
-            "size=tiny",
-            "env=tabletop",
-            "env.image_size=64",
-            "+env.max_steps=100000",
-        ]
-    )
-    system = build(cfg)
-    parts = parts_from_system(system)
-    synth = EspeakSynthesizer()
+    system = ellsa(env="tabletop", overrides=["env.image_size=64", "+env.max_steps=100000"])
+    synth = system.voice
     env = system.env
     script = [
         Utterance(0.2, env.instruction, "instruction"),
@@ -48,13 +36,13 @@ def main() -> None:
     ]
     reports = {}
     for backend in ("incremental", "reprefill"):
-        session = DuplexSession(parts, backend=backend, max_action_tokens=32)
+        session = DuplexSession(system, backend=backend, max_action_tokens=32)
         rec, _ = run_episode(
             session,
             env,
             script,
             synthesize=lambda t, s: synth.synthesize(t, seed=s),
-            seconds=args.blocks * parts.layout.block_seconds,
+            seconds=args.blocks * system.layout.block_seconds,
             steps_per_action=2,
             progress=False,
         )

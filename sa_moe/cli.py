@@ -7,12 +7,17 @@
     sa-moe run experiment=ellsa env=tabletop       a duplex session against a simulator
 
 Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
-``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry.
+``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry. An sa-moe error
+(``sa_moe.errors.SaMoeError``) is printed as one line naming the thing, the value and the way out,
+and the command exits 1; ``--debug`` (or ``HYDRA_FULL_ERROR=1``) shows the traceback instead.
+Plugin problems (a broken or clashing plugin) are printed once, before any command runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -20,11 +25,19 @@ from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 from rich.table import Table
 
+from sa_moe.errors import SaMoeError
 from sa_moe.registry import DISABLE_AUTOLOAD_ENV, KINDS, PluginManager, get_plugin_manager
 
 
 def _console() -> Console:
-    return Console(width=160, soft_wrap=False)
+    """Tables fit the terminal (160 columns when there is none)."""
+    return Console(width=None if sys.stdout.isatty() else 160, soft_wrap=False)
+
+
+def print_problems(manager: PluginManager, file=None) -> None:
+    """Each plugin problem as one unwrapped line (``problem: ...``)."""
+    for problem in manager.problems:
+        print(f"problem: {problem}", file=file or sys.stderr)
 
 
 # ---------------------------------------------------------------------------- plugins
@@ -52,6 +65,7 @@ def cmd_plugins(argv: Sequence[str]) -> int:
     """``sa-moe plugins``: list registered plugins, the loaded plugin modules and any problems."""
     parser = argparse.ArgumentParser(prog="sa-moe plugins", description=cmd_plugins.__doc__)
     parser.add_argument("--kind", choices=KINDS, action="append", help="only these kinds")
+    parser.add_argument("--json", action="store_true", help="print one JSON document instead")
     parser.add_argument(
         "--no-autoload",
         action="store_true",
@@ -59,6 +73,22 @@ def cmd_plugins(argv: Sequence[str]) -> int:
     )
     args = parser.parse_args(list(argv))
     manager = get_plugin_manager(autoload_entry_points=False if args.no_autoload else None)
+    if args.json:
+        doc = {
+            "plugins": {
+                kind: [
+                    {"name": e.name, "package": e.package, "target": e.target_name,
+                     "description": str(e.meta.get("description", ""))}
+                    for e in manager.registry(kind).entries()
+                ]
+                for kind in (args.kind or KINDS)
+            },
+            "modules": [{"plugin": i.name, "package": i.package, "origin": i.origin}
+                        for i in manager.plugins],
+            "problems": [str(p) for p in manager.problems],
+        }  # fmt: skip
+        print(json.dumps(doc, indent=2))
+        return 1 if manager.problems else 0
     console = _console()
     console.print(plugins_table(manager, args.kind or KINDS))
     loaded = Table(title="plugin modules")
@@ -75,10 +105,8 @@ def cmd_plugins(argv: Sequence[str]) -> int:
         for entry in searchpath:
             sp.add_row(entry.provider, entry.path)
         console.print(sp)
-    problems = manager.problems
-    for problem in problems:
-        console.print(f"[bold red]problem:[/] {problem}", markup=True, highlight=False)
-    return 1 if problems else 0
+    print_problems(manager, sys.stdout)
+    return 1 if manager.problems else 0
 
 
 # ---------------------------------------------------------------------------- describe
@@ -124,10 +152,11 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
         f"[bold]total params[/] {sum(counts[n] for n in system.experts):,}",
         highlight=False,
     )
-    parts = [("encoder", n, o, cfg.encoders[n]) for n, o in system.encoders.items()]
+    parts = [("tokenizer", n, o, cfg.tokenizers[n]) for n, o in system.tokenizers.items()]
+    parts += [("encoder", n, o, cfg.encoders[n]) for n, o in system.encoders.items()]
     parts += [("modality", n, o, cfg.modalities[n]) for n, o in system.modalities.items()]
     if parts:
-        table = Table(title="encoders and modalities (params not counted above)")
+        table = Table(title="tokenizers, encoders and modalities (params not counted above)")
         for col in ("kind", "name", "plugin", "class", "params"):
             table.add_column(col, justify="right" if col == "params" else "left")
         for kind, name, obj, node in parts:
@@ -136,6 +165,14 @@ def describe(cfg: DictConfig, console: Console | None = None) -> None:
                 kind, name, str(node.get("_plugin_")), type(obj).__name__, f"{n:,}" if n else "-"
             )
         console.print(table)
+    if system.modalities:
+        pipes = Table(title="modality pipelines (in order; -> encodes, <- decodes)")
+        for col in ("modality", "segments", "pipeline"):
+            pipes.add_column(col, overflow="fold")
+        for name, mod in system.modalities.items():
+            segs = [sg.name for sg in system.layout.all_segments if sg.modality == name]
+            pipes.add_row(name, " ".join(segs) or "-", mod.describe())
+        console.print(pipes)
     layout = system.layout
     if layout is None:
         console.print("no layout in this config (the routing table needs `layout`)")
@@ -208,20 +245,38 @@ def run_hydra_command(name: str, argv: Sequence[str]) -> int:
 
     register_searchpath_plugin()
     command = COMMANDS[name]
+    debug = "--debug" in argv or os.environ.get("HYDRA_FULL_ERROR") == "1"
+    argv = [a for a in argv if a != "--debug"]
+    print_problems(get_plugin_manager())
+    errors: list[SaMoeError] = []
 
     @hydra.main(config_path="pkg://sa_moe.conf", config_name="config", version_base="1.3")
     def task(cfg: DictConfig) -> None:
-        command(cfg)
+        try:
+            command(cfg)
+        except SaMoeError as exc:
+            if debug:
+                raise
+            errors.append(exc)
 
     old = sys.argv
     given = {a.split("=", 1)[0] for a in argv}
     quiet = [q for q in _QUIET if q.split("=", 1)[0] not in given]
     sys.argv = [f"sa-moe {name}", *argv, *quiet]
+    full = os.environ.get("HYDRA_FULL_ERROR")
+    if debug:  # Hydra then re-raises the original exception, traceback and all
+        os.environ["HYDRA_FULL_ERROR"] = "1"
     try:
         task()
     finally:
         sys.argv = old
-    return 0
+        if full is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+    for exc in errors:
+        print(f"sa-moe {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+    if errors:
+        print("(the traceback: add --debug)", file=sys.stderr)
+    return 1 if errors else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -233,7 +288,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
     if name == "plugins":
-        return cmd_plugins(rest)
+        try:
+            return cmd_plugins(rest)
+        except SaMoeError as exc:
+            print(f"sa-moe plugins: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
     if name in COMMANDS:
         return run_hydra_command(name, rest)
     from sa_moe.registry.errors import did_you_mean

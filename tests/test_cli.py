@@ -42,9 +42,52 @@ def test_plugins_lists_every_registered_name_with_its_package(capsys) -> None:
             assert (kind, name) in listed
     assert ("encoder", "mamba_streaming") in listed and ("tokenizer", "fast") in listed
     assert "sa_moe.plugins.speech.plugin" in out
-    assert code == (1 if manager.problems else 0)
-    for problem in manager.problems:
-        assert f"problem: plugin '{problem.plugin}'" in out
+    assert code == 0 and manager.problems == [] and "problem:" not in out
+
+
+class _Broken:
+    from sa_moe.registry import hookimpl
+
+    @hookimpl
+    def sa_moe_register_envs(self, register):
+        raise RuntimeError("simulator SDK missing")
+
+
+def test_a_broken_plugin_is_reported_by_every_command(capsys) -> None:
+    get_plugin_manager().register_plugin(_Broken(), "broken", package="acme-broken")
+    assert main(["plugins"]) == 1
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("problem:")]
+    assert len(line) == 1 and "acme-broken" in line[0] and "simulator SDK missing" in line[0]
+    assert len(line[0]) > 100  # one line, never wrapped at the table width
+    assert main(["config", "experiment=ellsa"]) == 0  # still works, and says so once
+    err = capsys.readouterr().err
+    assert err.count("problem:") == 1 and "acme-broken" in err
+
+
+def test_plugins_json(capsys) -> None:
+    import json
+
+    assert main(["plugins", "--json", "--kind", "modality"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert {e["name"] for e in doc["plugins"]["modality"]} >= {"speech", "image", "text", "action"}
+    assert set(doc["plugins"]) == {"modality"} and doc["problems"] == []
+
+
+def test_an_sa_moe_error_is_one_line_and_exit_1_with_debug_for_the_traceback(capsys) -> None:
+    assert main(["run", "experiment=ellsa", "run.seconds=abc"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "sa-moe run: RunConfigError: run.seconds='abc' is not a float; pass e.g. run.seconds=20",
+        "(the traceback: add --debug)",
+    ]
+    from sa_moe.commands.run import RunConfigError
+
+    with pytest.raises(RunConfigError):
+        main(["run", "experiment=ellsa", "run.seconds=abc", "--debug"])
+    assert main(["describe", "experiment=ellsa", "size=paper"]) == 1
+    err = capsys.readouterr().err
+    assert "BuildError: experiment 'ellsa' at size=paper loads local checkpoints" in err
+    assert "Traceback" not in err
 
 
 def test_plugins_kind_filter(capsys) -> None:
@@ -120,8 +163,9 @@ def test_unknown_command_did_you_mean(capsys) -> None:
     assert "unknown command 'describ'; did you mean 'describe'?" in capsys.readouterr().err
 
 
-def test_console_script_is_installed_and_runs() -> None:
+def test_console_script_and_python_m_are_installed_and_run() -> None:
     exe = Path(sys.executable).parent / "sa-moe"
     env = {**os.environ, "SA_MOE_DISABLE_PLUGIN_AUTOLOAD": "1"}
-    res = subprocess.run([str(exe), "--help"], capture_output=True, text=True, env=env, timeout=120)
-    assert res.returncode == 0 and "sa-moe plugins" in res.stdout
+    for cmd in ([str(exe), "--help"], [sys.executable, "-m", "sa_moe", "--help"]):
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+        assert res.returncode == 0 and "sa-moe plugins" in res.stdout

@@ -255,6 +255,18 @@ class PluginManager:
                     try:
                         reg.register(name, target, source=info.source, package=info.package, **meta)
                     except DuplicatePluginError as exc:
+                        first = next(e for e in reg.entries() if e.name == name)
+                        if first.package == BUILTIN_PACKAGE != info.package:
+                            # a built-in always wins a clash; the third party gets the error
+                            msg = (
+                                f"{info.package} ({info.name}) registers {kind} {name!r}, which "
+                                f"sa-moe provides built in; the built-in is kept: give yours "
+                                "another name"
+                            )
+                            self._hook_problems.append(
+                                PluginProblem(info.name, info.package, "conflict", msg)
+                            )
+                            continue
                         reg.mark_conflict(exc)
                         self._hook_problems.append(
                             PluginProblem(info.name, info.package, "conflict", str(exc))

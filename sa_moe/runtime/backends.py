@@ -24,6 +24,9 @@ class Backend(Protocol):
     def check_batch(self, batch: int) -> None:
         """Refuse a batch size the backend cannot run."""
 
+    def reencode(self, state: StreamState, events: list[BlockEvents]) -> None:
+        """In the encode stage: re-encode what the backend's context needs (or nothing)."""
+
     def prefill(self, state: StreamState, events: list[BlockEvents]) -> torch.Tensor:
         """Feed the block's rows up to the first output segment's start token; logits [B, V]."""
 
@@ -41,6 +44,9 @@ class IncrementalBackend:
         self.apply_history = apply_history
 
     def check_batch(self, batch: int) -> None:
+        return None
+
+    def reencode(self, state: StreamState, events: list[BlockEvents]) -> None:
         return None
 
     def prefill(self, state: StreamState, events: list[BlockEvents]) -> torch.Tensor:
@@ -104,15 +110,18 @@ class ReprefillBackend:
         if batch != 1:
             raise RuntimeSetupError("the re-prefill backend runs batch size 1 (as the authors')")
 
+    def reencode(self, state: StreamState, events: list[BlockEvents]) -> None:
+        """The authors' way: every stateful input stream re-encoded from its start."""
+        for seg, mod, raws in self.s.reencodable(state):
+            per_block = mod.reencode(seg, raws)
+            if per_block is not None:
+                for k, ev in enumerate([*state.events[0], events[0]]):
+                    ev.content[seg.name] = per_block[k][0]
+
     def prefill(self, state: StreamState, events: list[BlockEvents]) -> torch.Tensor:
         s = self.s
         state.take()  # the rebuilt context already holds every forced row
         history = state.events[0]
-        for seg, mod, raws in s.reencodable(state):
-            per_block = mod.reencode(seg, raws)
-            if per_block is not None:
-                for k, ev in enumerate([*history, events[0]]):
-                    ev.content[seg.name] = per_block[k][0]
         tl = EpisodeTimeline(blocks=[*history, events[0]], prompt_ids=s.prompt)
         batch = s.builder.build(tl, upto_block=state.block, prefix_of=s.first_output)
         state.cache = s.system.model.new_cache(1)

@@ -222,9 +222,10 @@ class DuplexSession:
         with clock("encode"):
             content = {seg.name: mod.encode(seg, raws[seg.name], block=st.block)
                        for seg, mod, _ in self.inputs}  # fmt: skip
-        events = [BlockEvents({k: v[i] for k, v in content.items()}) for i in range(st.batch)]
-        if st.events:
-            st.raws.append(raws)
+            events = [BlockEvents({k: v[i] for k, v in content.items()}) for i in range(st.batch)]
+            if st.events:
+                st.raws.append(raws)
+            self.backend.reencode(st, events)
         with clock("prefill"):
             logits = self.backend.prefill(st, events)
         with clock("decode"):

@@ -172,6 +172,22 @@ def test_duplicates_across_plugins_name_both_and_leave_other_names_working() -> 
     assert "speech" not in pm.registry("expert")
 
 
+def test_a_built_in_wins_a_clash_and_the_third_party_gets_the_error() -> None:
+    from sa_moe.plugins.envs.tabletop import TabletopEnv
+
+    class Clash:
+        @hookimpl
+        def sa_moe_register_envs(self, register):
+            register("tabletop", dict)
+
+    pm = PluginManager(autoload_entry_points=False)
+    pm.register_plugin(Clash(), "clash", package="acme-sim")
+    assert pm.lookup("env", "tabletop") is TabletopEnv
+    [problem] = pm.problems
+    assert problem.package == "acme-sim" and problem.stage == "conflict"
+    assert "which sa-moe provides built in; the built-in is kept" in str(problem)
+
+
 def test_register_and_unregister_at_runtime_rebuilds_registries() -> None:
     class P:
         @hookimpl
