@@ -24,7 +24,7 @@ T = 10
 
 def tabletop_trajectories(seeds: range) -> list[np.ndarray]:
     """Scripted tabletop actions at 10 Hz (the recipe the shipped FAST tokenizer was fitted on)."""
-    from sa_moe.plugins.defaults import tabletop_action_trajectories
+    from sa_moe.assets.regenerate import tabletop_action_trajectories
 
     return tabletop_action_trajectories(seeds, action_repeat=2)
 

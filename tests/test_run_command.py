@@ -1,7 +1,7 @@
 import json
 
-from sa_moe.conf import compose
 from sa_moe.commands.run import run_command
+from sa_moe.conf import compose
 
 
 def test_sa_moe_run_on_the_embedded_default(tmp_path):

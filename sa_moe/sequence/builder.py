@@ -16,11 +16,10 @@ targets: in ``<bot> t1 .. tn <eot>`` the ``<bot>`` position predicts ``t1``, ``t
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import numpy as np
 import torch
 
 from sa_moe.errors import SaMoeError

@@ -2,7 +2,6 @@ import pytest
 import torch
 
 from sa_moe.sequence import (
-    BlockEvents,
     EpisodeTimeline,
     SequenceBuilder,
     SequenceBuildError,
@@ -11,7 +10,7 @@ from sa_moe.sequence import (
     text_blocks,
 )
 
-from .conftest import ev, from_parts, attach_dict, render, render_labels
+from .conftest import attach_dict, ev, from_parts, render, render_labels
 
 E = lambda n: torch.randn(n, 8)  # noqa: E731 - speech encoder output [n, hidden]
 DUMMY = [1900, 1901, 1902]  # dummy-action FAST ids, already in the action expert's vocabulary

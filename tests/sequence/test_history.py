@@ -3,10 +3,10 @@ import torch
 from transformers import LlamaConfig
 
 from sa_moe.model import Expert, SAMoE
-from sa_moe.sequence import EpisodeTimeline, HistoryPolicy, SequenceBuilder, layout_1s
+from sa_moe.sequence import HistoryPolicy, SequenceBuilder, layout_1s
 from sa_moe.sequence.layout import Segment, TimeBlockLayout
 
-from .conftest import ev, from_parts, attach_dict
+from .conftest import attach_dict, from_parts
 
 
 def test_policy_windows_from_the_layout():

@@ -75,7 +75,7 @@ lora_rank: 8
 # the text tokenizer of the text-side expert: the embedded BPE (1173 ids < vocab 2048 above)
 text_tokenizer:
   _plugin_: default_text
-# the embedded default image and action tokenizers (sa_moe/data/, python -m sa_moe.plugins.defaults)
+# the embedded default image and action tokenizers (sa_moe/assets/, python -m sa_moe.assets.regenerate)
 image_tokenizer:
   _plugin_: default_vqvae   # 64 px -> 8x8 ids, codebook 256, trained on tabletop frames
 action_tokenizer:

@@ -351,18 +351,12 @@ class FastActionTokenizer:
 
     @classmethod
     def default(cls) -> FastActionTokenizer:
-        """The shipped default: ``sa_moe/data/fast_tabletop`` (T=10, D=7, scale 10, with its
+        """The shipped default: ``sa_moe/assets/fast_tabletop`` (T=10, D=7, scale 10, with its
         QuantileNormalizer), fitted on scripted 10 Hz TabletopEnv chunks; regenerate with
-        ``python -m sa_moe.plugins.defaults --what fast``."""
-        from sa_moe.plugins.defaults import default_fast_dir
+        ``python -m sa_moe.assets.regenerate --what fast``."""
+        from sa_moe.assets import FAST, asset_dir
 
-        d = default_fast_dir()
-        if not (d / TOKENIZER_FILE).is_file():
-            raise FastTokenizerError(
-                f"FastActionTokenizer.default: {d / TOKENIZER_FILE} is missing; regenerate it "
-                "with `python -m sa_moe.plugins.defaults --what fast`"
-            )
-        return cls.from_pretrained(d)
+        return cls.from_pretrained(asset_dir(FAST, must_have=TOKENIZER_FILE))
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FastActionTokenizer:

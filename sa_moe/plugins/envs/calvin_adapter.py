@@ -199,11 +199,11 @@ class CalvinEnv:
         }
         return self._convert(raw), float(success), success, truncated, out
 
-    def scripted_expert(self) -> Callable[[Any], np.ndarray]:
+    def scripted_demonstrator(self) -> Callable[[Any], np.ndarray]:
         """Not available: the real CALVIN exposes no privileged expert."""
         raise EnvError(
             "calvin: the real CALVIN has no scripted expert; use its recorded play data, or "
-            "make('playtable', ...).scripted_expert() on the built-in play table"
+            "make('playtable', ...).scripted_demonstrator() on the built-in play table"
         )
 
     def close(self) -> None:

@@ -156,11 +156,11 @@ class LiberoEnv:
             {**info, "success": success, "steps": self.steps},
         )
 
-    def scripted_expert(self) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+    def scripted_demonstrator(self) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
         """Real LIBERO ships demonstrations, not a scripted expert."""
         raise EnvError(
             "libero: the real benchmark has no scripted expert; use LIBERO's demonstration "
-            "datasets, or make('tabletop', ...).scripted_expert()"
+            "datasets, or make('tabletop', ...).scripted_demonstrator()"
         )
 
     def record(self, policy: Callable[[dict[str, np.ndarray]], Any], seed: int = 0) -> Episode:

@@ -1,4 +1,4 @@
-"""The text corpus shipped in ``sa_moe/data/corpus``.
+"""The text corpus shipped in ``sa_moe/assets/corpus``.
 
 Instructions, spoken QA, barge-in commands, defective instructions with their rejections, VQA
 questions and system prompts.
@@ -10,7 +10,6 @@ columns (every column is text except ``kind`` and ``scene``).
 from __future__ import annotations
 
 import csv
-from importlib import resources
 from pathlib import Path
 
 _NON_TEXT_COLUMNS = {"kind", "scene"}
@@ -18,7 +17,9 @@ _NON_TEXT_COLUMNS = {"kind", "scene"}
 
 def corpus_dir() -> Path:
     """Directory of the shipped corpus (inside the installed package)."""
-    return Path(str(resources.files("sa_moe") / "data" / "corpus"))
+    from sa_moe.assets import CORPUS, assets_root
+
+    return assets_root() / CORPUS
 
 
 def corpus_files() -> list[Path]:

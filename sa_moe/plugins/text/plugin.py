@@ -18,7 +18,7 @@ def sa_moe_register_tokenizers(register) -> None:
         "default_text",
         "sa_moe.plugins.text.tokenizer:TextTokenizer.default",
         modality="text",
-        description="byte-level BPE trained on the shipped corpus (sa_moe/data/tokenizer)",
+        description="byte-level BPE trained on the shipped corpus (sa_moe/assets/tokenizer)",
     )
 
 

@@ -1,7 +1,7 @@
 """Text tokenizers: any local Hugging Face tokenizer directory, or the embedded default.
 
 The embedded default is a byte-level BPE trained with ``tokenizers`` on the corpus shipped in
-``sa_moe/data/corpus`` and saved as a ``PreTrainedTokenizerFast`` in ``sa_moe/data/tokenizer``, so
+``sa_moe/assets/corpus`` and saved as a ``PreTrainedTokenizerFast`` in ``sa_moe/assets/tokenizer``, so
 runtime never trains. It carries the layout's tokens (``sa_moe.sequence.tokens``) as atomic special
 tokens; a layout with other names adds them through ``TextTokenizer.add_special_tokens``.
 """
@@ -9,7 +9,6 @@ tokens; a layout with other names adds them through ``TextTokenizer.add_special_
 from __future__ import annotations
 
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
@@ -31,8 +30,10 @@ class TextTokenizerError(SaMoeError, ValueError):
 
 
 def default_tokenizer_dir() -> Path:
-    """Where the shipped default tokenizer lives (``sa_moe/data/tokenizer``)."""
-    return Path(str(resources.files("sa_moe") / "data" / "tokenizer"))
+    """Where the shipped default tokenizer lives (``sa_moe/assets/tokenizer``)."""
+    from sa_moe.assets import TEXT_TOKENIZER, assets_root
+
+    return assets_root() / TEXT_TOKENIZER
 
 
 class TextTokenizer:
@@ -61,13 +62,9 @@ class TextTokenizer:
     @classmethod
     def default(cls) -> TextTokenizer:
         """The embedded default: byte-level BPE trained on the shipped corpus."""
-        d = default_tokenizer_dir()
-        if not (d / "tokenizer.json").is_file():
-            raise TextTokenizerError(
-                f"TextTokenizer.default: {d}/tokenizer.json is missing; regenerate it with "
-                "`python -m sa_moe.plugins.text.build_default`"
-            )
-        return cls.from_pretrained(d)
+        from sa_moe.assets import TEXT_TOKENIZER, asset_dir
+
+        return cls.from_pretrained(asset_dir(TEXT_TOKENIZER, must_have="tokenizer.json"))
 
     @property
     def vocab_size(self) -> int:

@@ -205,18 +205,12 @@ class VQImageTokenizer:
 
     @classmethod
     def default(cls) -> VQImageTokenizer:
-        """The shipped default: ``sa_moe/data/vqvae_tabletop64`` (codebook 256, 64 px -> 8x8 ids),
-        trained on both TabletopEnv cameras; regenerate with
-        ``python -m sa_moe.plugins.defaults --what vqvae``."""
-        from sa_moe.plugins.defaults import default_vqvae_dir
+        """The shipped default: ``sa_moe/assets/vqvae_tabletop64`` (codebook 256, 64 px -> 8x8
+        ids), trained on both TabletopEnv cameras; regenerate with
+        ``python -m sa_moe.assets.regenerate --what vqvae``."""
+        from sa_moe.assets import VQVAE, asset_dir
 
-        d = default_vqvae_dir()
-        if not (d / WEIGHTS_FILE).is_file():
-            raise ImageTokenizerError(
-                f"VQImageTokenizer.default: {d / WEIGHTS_FILE} is missing; regenerate it with "
-                "`python -m sa_moe.plugins.defaults --what vqvae`"
-            )
-        return cls.from_pretrained(d)
+        return cls.from_pretrained(asset_dir(VQVAE, must_have=WEIGHTS_FILE))
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> VQImageTokenizer:

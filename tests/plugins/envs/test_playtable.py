@@ -28,7 +28,7 @@ def env():
 def run_expert(env: PlayTableEnv, task: str, seed: int) -> tuple[bool, int]:
     obs, info = env.reset(seed=seed, options={"task": task})
     assert not info["success"], f"{task} seed {seed}: already solved at reset"
-    expert = env.scripted_expert()
+    expert = env.scripted_demonstrator()
     for step in range(1, env.max_steps + 1):
         obs, reward, terminated, truncated, info = env.step(expert(obs))
         if terminated or truncated:
@@ -46,7 +46,7 @@ def test_calvin_task_set():
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_scripted_expert_solves_every_task(env, task):
+def test_scripted_demonstrator_solves_every_task(env, task):
     for seed in (0, 1):
         ok, steps = run_expert(env, task, seed)
         assert ok, f"{task} seed {seed}: expert failed within {steps} steps"
@@ -95,7 +95,7 @@ def test_random_policy_almost_never_succeeds(env):
 
 # ---------------------------------------------------------------------------------- chains
 def test_chain_evaluator_expert_scores_five_and_noop_zero():
-    res = evaluate_chains(lambda e: e.scripted_expert(), 4, seed=0, cameras=())
+    res = evaluate_chains(lambda e: e.scripted_demonstrator(), 4, seed=0, cameras=())
     assert res.avg_len == 5.0
     assert res.success_rates == [1.0] * 5
     assert all(len(seq) == 5 and done == 5 for _, seq, done in res.chains)
@@ -207,7 +207,7 @@ def test_images_have_calvin_sizes_and_content():
             img = obs[cam].astype(float)
             assert img.std() > 15, f"{cam} looks blank"
             assert len(np.unique(obs[cam].reshape(-1, 3), axis=0)) >= 8  # several surfaces in view
-        expert = e.scripted_expert()
+        expert = e.scripted_demonstrator()
         first = obs["rgb_static"].copy()
         while not e.success():
             obs, *_ = e.step(expert(obs))
@@ -237,7 +237,7 @@ def test_same_seed_gives_identical_observations():
         traces = []
         for e in (a, b):
             obs, _ = e.reset(seed=5)
-            expert = e.scripted_expert()
+            expert = e.scripted_demonstrator()
             trace = [obs]
             for _ in range(40):
                 obs, *_ = e.step(expert(obs))
@@ -286,7 +286,7 @@ def test_scene_obs_fields_move_with_their_objects(env, task):
     idx, sign = SCENE_FIELDS[task]
     obs, _ = env.reset(seed=2, options={"task": task})
     before = obs["scene_obs"].copy()
-    expert = env.scripted_expert()
+    expert = env.scripted_demonstrator()
     while not env.success():
         obs, *_ = env.step(expert(obs))
     after = obs["scene_obs"]
@@ -303,7 +303,7 @@ def test_scene_obs_fields_move_with_their_objects(env, task):
 
 def test_button_toggles_led_and_rotation_shows_in_euler(env):
     obs, _ = env.reset(seed=0, options={"task": "turn_on_led"})
-    expert = env.scripted_expert()
+    expert = env.scripted_demonstrator()
     pressed = 0.0
     while not env.success():
         obs, *_ = env.step(expert(obs))
@@ -311,7 +311,7 @@ def test_button_toggles_led_and_rotation_shows_in_euler(env):
     assert obs["scene_obs"][5] == 1.0 and pressed > 0.01  # button travel, led on
     obs, _ = env.reset(seed=0, options={"task": "rotate_red_block_left"})
     yaw0 = obs["scene_obs"][11]
-    expert = env.scripted_expert()
+    expert = env.scripted_demonstrator()
     while not env.success():
         obs, *_ = env.step(expert(obs))
     turn = (obs["scene_obs"][11] - yaw0 + math.pi) % (2 * math.pi) - math.pi

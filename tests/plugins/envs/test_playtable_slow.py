@@ -23,7 +23,7 @@ def test_expert_solves_45_of_50_initial_states(env, task):
     wins = 0
     for seed in range(50):
         obs, _ = env.reset(seed=seed, options={"task": task})
-        expert = env.scripted_expert()
+        expert = env.scripted_demonstrator()
         for _ in range(env.max_steps):
             obs, _, terminated, truncated, info = env.step(expert(obs))
             if terminated or truncated:
@@ -33,7 +33,7 @@ def test_expert_solves_45_of_50_initial_states(env, task):
 
 
 def test_chain_evaluation_expert_near_five_noop_zero():
-    res = evaluate_chains(lambda e: e.scripted_expert(), 100, seed=1, cameras=())
+    res = evaluate_chains(lambda e: e.scripted_demonstrator(), 100, seed=1, cameras=())
     assert res.avg_len >= 4.9, res.task_success
     noop = evaluate_chains(
         lambda e: lambda obs: np.array([0, 0, 0, 0, 0, 0, 1.0]), 20, seed=1, cameras=()
@@ -43,6 +43,6 @@ def test_chain_evaluation_expert_near_five_noop_zero():
 
 def test_rendered_chain_matches_state_only_chain():
     # cameras never change the physics: the same chains score the same with rendering on
-    a = evaluate_chains(lambda e: e.scripted_expert(), 3, seed=2, cameras=())
-    b = evaluate_chains(lambda e: e.scripted_expert(), 3, seed=2, image_size=64)
+    a = evaluate_chains(lambda e: e.scripted_demonstrator(), 3, seed=2, cameras=())
+    b = evaluate_chains(lambda e: e.scripted_demonstrator(), 3, seed=2, image_size=64)
     assert [c[2] for c in a.chains] == [c[2] for c in b.chains]

@@ -184,7 +184,7 @@ def test_same_seed_gives_identical_observations(rendered_env):
 
 
 @pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
-def test_scripted_expert_solves_every_task(suite, task):
+def test_scripted_demonstrator_solves_every_task(suite, task):
     env = TabletopEnv(suite=suite, task=task, image_size=None)
     for seed in (0, 1, 2):
         ep = env.record(seed=seed)
@@ -308,7 +308,7 @@ def test_registered_as_env_plugin_and_made_by_name():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
-def test_scripted_expert_full_sweep(suite, task):
+def test_scripted_demonstrator_full_sweep(suite, task):
     env = TabletopEnv(suite=suite, task=task, image_size=None)
     wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
     env.close()
@@ -378,7 +378,7 @@ def test_arm_ik_tracks_the_libero_delta_convention():
 @pytest.mark.parametrize(
     ("suite", "task"), [("spatial", 4), ("object", 2), ("goal", 4), ("long", 0), ("long", 7)]
 )
-def test_scripted_expert_with_the_arm(suite, task):
+def test_scripted_demonstrator_with_the_arm(suite, task):
     env = TabletopEnv(suite=suite, task=task, image_size=None, robot="arm")
     for seed in (0, 1):
         ep = env.record(seed=seed)
@@ -398,7 +398,7 @@ def test_arm_is_rendered_in_the_front_view():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("suite", "task"), ALL_TASKS)
-def test_scripted_expert_full_sweep_with_the_arm(suite, task):
+def test_scripted_demonstrator_full_sweep_with_the_arm(suite, task):
     env = TabletopEnv(suite=suite, task=task, image_size=None, robot="arm")
     wins = sum(env.record(seed=s).success for s in range(NUM_INIT_STATES))
     env.close()
@@ -465,7 +465,7 @@ def test_gripper_force_torque_reads_contact_during_a_grasp():
     obs, _ = env.reset(seed=0)
     assert obs[FORCE_TORQUE_KEY].shape == (5, 6) and obs[FORCE_TORQUE_KEY].dtype == np.float32
     assert env.observation_rates == {FORCE_TORQUE_KEY: 100.0}
-    policy = env.scripted_expert()
+    policy = env.scripted_demonstrator()
     peak_free, peak_held = 0.0, 0.0
     for _ in range(200):
         obs, _, done, trunc, info = env.step(policy(obs))

@@ -3,6 +3,7 @@ import pytest
 import torch
 from transformers import LlamaConfig
 
+from sa_moe.plugins.speech.audio import AudioError, chunk_blocks
 from sa_moe.plugins.speech.frontend import (
     HALF_SECOND,
     ONE_SECOND,
@@ -12,7 +13,6 @@ from sa_moe.plugins.speech.frontend import (
     SpeechLayoutError,
     build_speech_frontend,
 )
-from sa_moe.plugins.speech.audio import AudioError, chunk_blocks
 from sa_moe.plugins.speech.mamba import build_mamba_encoder
 from sa_moe.plugins.speech.transformer import build_causal_transformer_encoder
 

@@ -2,11 +2,11 @@ import torch
 
 from sa_moe.plugins.speech.frontend import SpeechFrontEnd
 from sa_moe.plugins.speech.mamba import MambaStreamingEncoder, build_mamba_encoder
+from sa_moe.plugins.speech.modality import SpeechModality
 from sa_moe.plugins.speech.transformer import (
     CausalTransformerEncoder,
     build_causal_transformer_encoder,
 )
-from sa_moe.plugins.speech.modality import SpeechModality
 from sa_moe.plugins.speech.tts import EspeakSynthesizer
 from sa_moe.registry import available, lookup
 

@@ -5,15 +5,15 @@ state rules out) and out-of-context (nonsense for a robot), each with a reason."
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
 from ..base import DefectiveInstruction
 from .scene import BLOCKS
 
-if TYPE_CHECKING:
-    from .env import PlayTableEnv
+#: the env these functions drive (not imported: the env imports this module)
+PlayTableEnv = Any
 
 ABSENT_COLOURS = ("green", "yellow", "orange", "purple", "white", "black", "brown", "grey")
 TEXTURES = ("striped", "checkered", "transparent", "furry", "glittery", "polka-dotted")

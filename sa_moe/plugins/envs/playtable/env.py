@@ -597,11 +597,11 @@ class PlayTableEnv:
 
     def _pregrasp(self, block: str) -> None:
         """Reach a "grasped" start state physically: run the lift expert (not part of the episode)."""
-        from .experts import ScriptedExpert
+        from .scripted import ScriptedDemonstrator
 
         task, keep = self.task, self._task_serial
         self.set_task(f"lift_{block}_block_table")
-        expert = ScriptedExpert(self)
+        expert = ScriptedDemonstrator(self)
         for _ in range(EP_LEN):
             self._apply(np.clip(expert(None), -1, 1))
             if self.success() and expert.done:
@@ -613,14 +613,14 @@ class PlayTableEnv:
         self.task, self._task_serial = task, keep
 
     # ------------------------------------------------------------------ experts, data
-    def scripted_expert(self, action_repeat: int = 1) -> Callable[[Any], np.ndarray]:
+    def scripted_demonstrator(self, action_repeat: int = 1) -> Callable[[Any], np.ndarray]:
         """A waypoint policy ``obs -> action [7]`` using privileged state; it re-plans whenever the
         task changes (``reset``/``set_task``), so one expert serves a whole chain.
         ``action_repeat`` > 1 scales its deltas for actions held that many control steps (3 gives
         10 Hz demonstrations: 10 actions per 1 s block)."""
-        from .experts import ScriptedExpert
+        from .scripted import ScriptedDemonstrator
 
-        return ScriptedExpert(self, action_repeat=action_repeat)
+        return ScriptedDemonstrator(self, action_repeat=action_repeat)
 
     def record(
         self,
@@ -638,7 +638,7 @@ class PlayTableEnv:
         if action_repeat < 1:
             raise EnvError(f"{ENV}: action_repeat must be >= 1, got {action_repeat}")
         obs, _ = self.reset(seed=seed)
-        policy = policy or self.scripted_expert(action_repeat=action_repeat)
+        policy = policy or self.scripted_demonstrator(action_repeat=action_repeat)
         limit = self.max_steps if max_steps is None else int(max_steps)
         frames: dict[str, list[np.ndarray]] = {c: [] for c in self.cameras}
         actions, states, facts = [], [], []

@@ -53,7 +53,19 @@ except Exception as _err:  # noqa: BLE001 - e.g. MUJOCO_GL=osmesa without libOSM
     ) from _err
 
 from sa_moe.plugins.envs.tabletop import objects as O  # noqa: E402
+from sa_moe.plugins.envs.tabletop.geometry import (  # noqa: E402, F401 (re-exported)
+    POS_SCALE,
+    ROT_SCALE,
+    WORKSPACE,
+    quat_conj,
+    quat_from_rotvec,
+    quat_mul,
+    quat_to_rotvec,
+    quat_yaw,
+    yaw_quat,
+)
 from sa_moe.plugins.envs.tabletop.language import Goal  # noqa: E402
+from sa_moe.plugins.envs.tabletop.rendering import make_renderer  # noqa: E402
 from sa_moe.plugins.envs.tabletop.scene import (  # noqa: E402
     ARM_JOINTS,
     ARM_SEED,
@@ -70,9 +82,6 @@ from sa_moe.plugins.envs.tabletop.suites import (  # noqa: E402
     initial_layout,
 )
 
-POS_SCALE = 0.05  # metres per unit action per step
-ROT_SCALE = 0.5  # radians per unit action per step
-WORKSPACE = ((-0.42, 0.42), (-0.36, 0.36), (0.021, 0.5))  # TCP limits [m]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 #: contact force (N) and torque about the grip site (N m) on the finger pads, world frame, one row
 #: per physics substep of the last control step: float32 [SUBSTEPS, 6]
@@ -81,86 +90,6 @@ ROBOTS = ("gripper", "arm")  # floating mocap gripper (default) or a 7-DoF arm d
 SETTLE_STEPS = 20  # physics steps after a reset (0.2 s) so objects come to rest
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
-
-
-# --------------------------------------------------------------------------- quaternion helpers
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of w-first quaternions."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
-    """w-first quaternion of an axis-angle vector [3]."""
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    axis = np.asarray(v) / angle
-    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
-
-
-def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
-    """Axis-angle vector [3] of a w-first quaternion (angle in [0, pi])."""
-    q = q if q[0] >= 0 else -q
-    s = float(np.linalg.norm(q[1:]))
-    if s < 1e-12:
-        return np.zeros(3)
-    return 2.0 * math.atan2(s, float(q[0])) * q[1:] / s
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Conjugate (inverse of a unit quaternion)."""
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    """w-first quaternion of a rotation by ``yaw`` about +z."""
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
-def quat_yaw(q: np.ndarray) -> float:
-    """Yaw (rotation about +z) of a w-first quaternion."""
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    """An offscreen renderer: the MUJOCO_GL backend (EGL by default), then EGL, then OSMesa.
-
-    The backend is set explicitly, so a process that imported mujoco before MUJOCO_GL was set
-    (and so got GLFW, which needs a display) still renders headless; else a clear error.
-    """
-    import os
-
-    from mujoco.rendering.classic import gl_context
-
-    wanted = os.environ.get("MUJOCO_GL", "egl").lower()
-    order = [b for b in dict.fromkeys([wanted, "egl", "osmesa"]) if b in ("egl", "osmesa", "glfw")]
-    errors = []
-    for backend in order:
-        try:
-            module = __import__(f"mujoco.{backend}", fromlist=["GLContext"])
-            if getattr(gl_context, "GLContext", None) is not module.GLContext:
-                gl_context.GLContext = module.GLContext
-            return mujoco.Renderer(model, size, size)
-        except Exception as e:  # noqa: BLE001 - GL backends raise many kinds of errors
-            errors.append(f"{backend}: {e}")
-    raise EnvError(
-        "tabletop: cannot create an offscreen OpenGL context ("
-        + "; ".join(errors)
-        + "). Install EGL (libegl1) or OSMesa (apt-get install libosmesa6; MUJOCO_GL=osmesa "
-        "PYOPENGL_PLATFORM=osmesa), or pass image_size=None for the state-only mode"
-    )
 
 
 class TabletopEnv:
@@ -266,7 +195,7 @@ class TabletopEnv:
         )
         self._burner = m.geom("stove_burner").id if "stove" in self.spec.fixtures else None
         self._renderer: mujoco.Renderer | None = (
-            _make_renderer(m, self.image_size) if self.image_size else None
+            make_renderer(m, self.image_size) if self.image_size else None
         )
         self.held: str | None = None
         self._held_ctrl = np.zeros(2)
@@ -453,15 +382,15 @@ class TabletopEnv:
 
     # ------------------------------------------------------------------ experts, episodes, defects
 
-    def scripted_expert(self, action_repeat: int = 1) -> Policy:
+    def scripted_demonstrator(self, action_repeat: int = 1) -> Policy:
         """A waypoint policy ``obs -> action`` that solves this task from privileged state.
 
         Call after ``reset`` (it plans lazily, so one expert object serves one episode).
         ``action_repeat`` > 1 scales its deltas for actions held over that many control steps.
         """
-        from sa_moe.plugins.envs.tabletop.expert import ScriptedExpert
+        from sa_moe.plugins.envs.tabletop.scripted import ScriptedDemonstrator
 
-        return ScriptedExpert(self, action_repeat=action_repeat)
+        return ScriptedDemonstrator(self, action_repeat=action_repeat)
 
     def record(
         self,
@@ -484,7 +413,11 @@ class TabletopEnv:
         obs, _ = self.reset(seed=seed)
         for _ in range(noop_steps):
             obs, *_ = self.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
-        pol = policy if policy is not None else self.scripted_expert(action_repeat=action_repeat)
+        pol = (
+            policy
+            if policy is not None
+            else self.scripted_demonstrator(action_repeat=action_repeat)
+        )
         limit = self.max_steps if max_steps is None else int(max_steps)
         frames: dict[str, list[np.ndarray]] = {c: [] for c in self.cameras}
         actions, states, facts = [], [], []

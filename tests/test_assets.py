@@ -1,4 +1,4 @@
-"""The shipped default tokenizers: sa_moe/data/vqvae_tabletop64 and sa_moe/data/fast_tabletop."""
+"""The shipped default tokenizers: sa_moe/assets/vqvae_tabletop64 and sa_moe/assets/fast_tabletop."""
 
 import json
 from pathlib import Path
@@ -8,12 +8,12 @@ import pytest
 import torch
 
 import sa_moe
-from sa_moe.plugins import defaults
-from sa_moe.plugins.action import FastActionTokenizer, FastTokenizerError, action_chunks
-from sa_moe.plugins.vision import ImageTokenizerError, VQImageTokenizer
+from sa_moe.assets import regenerate as defaults
+from sa_moe.plugins.action import FastActionTokenizer, action_chunks
+from sa_moe.plugins.vision import VQImageTokenizer
 from sa_moe.plugins.vision.train_vqvae import mean_image_baseline_mse, reconstruction_mse
 
-DATA = Path(sa_moe.__file__).parent / "data"
+DATA = Path(sa_moe.__file__).parent / "assets"
 T, D = 10, 7
 # initial states neither tokenizer was trained on: VQ trained on seeds 0..3 (evaluated on 25..);
 # FAST fitted on 0..39 (evaluated on 40..49 of every task; this test uses two of those)
@@ -146,17 +146,41 @@ def test_defaults_are_registered_as_tokenizer_plugins():
 
 
 def test_missing_defaults_name_the_regeneration_command(monkeypatch, tmp_path):
-    monkeypatch.setattr(defaults, "default_vqvae_dir", lambda: tmp_path / "none")
-    monkeypatch.setattr(defaults, "default_fast_dir", lambda: tmp_path / "none")
-    with pytest.raises(ImageTokenizerError, match="defaults --what vqvae"):
-        VQImageTokenizer.default()
-    with pytest.raises(FastTokenizerError, match="defaults --what fast"):
-        FastActionTokenizer.default()
+    import sa_moe.assets as assets
+    from sa_moe.plugins.text.tokenizer import TextTokenizer
+
+    monkeypatch.setattr(assets, "assets_root", lambda: tmp_path / "none")
+    for load, what in (
+        (VQImageTokenizer.default, "vqvae"),
+        (FastActionTokenizer.default, "fast"),
+        (TextTokenizer.default, "text"),
+    ):
+        with pytest.raises(assets.AssetError, match=f"`python -m sa_moe.assets.regenerate --what {what}`"):
+            load()
+
+
+def test_loading_an_asset_imports_no_training_script_or_simulator():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from sa_moe.plugins.action.fast import FastActionTokenizer\n"
+        "from sa_moe.plugins.vision.vqvae import VQImageTokenizer\n"
+        "from sa_moe.plugins.text.tokenizer import TextTokenizer\n"
+        "FastActionTokenizer.default(); VQImageTokenizer.default(); TextTokenizer.default()\n"
+        "bad = [m for m in sys.modules if m.startswith(('sa_moe.assets.regenerate', "
+        "'sa_moe.plugins.vision.train_vqvae', 'sa_moe.plugins.envs', 'mujoco', 'pybullet'))]\n"
+        "print(bad)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.slow
 def test_fast_regeneration_is_deterministic(tmp_path):
-    """``python -m sa_moe.plugins.defaults --what fast`` reproduces the shipped folder (~35 s)."""
+    """``python -m sa_moe.assets.regenerate --what fast`` reproduces the shipped folder (~35 s)."""
     defaults.main(["--what", "fast", "--out", str(tmp_path)])
     for name in ("tokenizer.json", "fast_config.json", "normalizer.json"):
         assert (tmp_path / "fast_tabletop" / name).read_bytes() == (

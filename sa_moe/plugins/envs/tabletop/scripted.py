@@ -13,15 +13,14 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from sa_moe.plugins.envs.tabletop import objects as O
-from sa_moe.plugins.envs.tabletop.env import (
-    FINGER_OPEN,
+from sa_moe.plugins.envs.tabletop.geometry import (
     POS_SCALE,
     ROT_SCALE,
-    TabletopEnv,
     quat_conj,
     quat_mul,
     quat_to_rotvec,
@@ -29,6 +28,10 @@ from sa_moe.plugins.envs.tabletop.env import (
     yaw_quat,
 )
 from sa_moe.plugins.envs.tabletop.language import Predicate
+from sa_moe.plugins.envs.tabletop.scene import FINGER_OPEN
+
+#: the env these functions drive (not imported: the env imports this module)
+TabletopEnv = Any
 
 Target = Callable[[], tuple[np.ndarray, float]]  # -> (TCP position [3], yaw [rad])
 
@@ -66,7 +69,7 @@ class _Plan:
     steps: deque = field(default_factory=deque)
 
 
-class ScriptedExpert:
+class ScriptedDemonstrator:
     """A policy ``obs -> action`` (7,) for one :class:`TabletopEnv` episode."""
 
     def __init__(self, env: TabletopEnv, action_repeat: int = 1) -> None:

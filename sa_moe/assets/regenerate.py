@@ -1,13 +1,14 @@
 """Regenerate the shipped default image and action tokenizers (seeded, deterministic on CPU).
 
-``python -m sa_moe.plugins.defaults --what vqvae|fast|all`` writes
+``python -m sa_moe.assets.regenerate --what vqvae|fast|text|all`` writes
 
-- ``sa_moe/data/vqvae_tabletop64/``: our ``VQImageTokenizer`` (codebook 256, 32 channels, 64 px ->
+- ``sa_moe/assets/tokenizer/``: the byte-level BPE text tokenizer trained on ``sa_moe/assets/corpus``;
+- ``sa_moe/assets/vqvae_tabletop64/``: our ``VQImageTokenizer`` (codebook 256, 32 channels, 64 px ->
   8x8 = 64 ids per image) trained on frames of both ``TabletopEnv`` cameras (``agentview`` and
   ``robot0_eye_in_hand``) of scripted episodes; evaluated on held-out initial states against the
   mean-image baseline. Same as ``python -m sa_moe.plugins.vision.train_vqvae`` with the arguments
   in ``VQVAE_ARGS``.
-- ``sa_moe/data/fast_tabletop/``: a ``FastActionTokenizer`` (scale 10, vocab up to 1024) with its
+- ``sa_moe/assets/fast_tabletop/``: a ``FastActionTokenizer`` (scale 10, vocab up to 1024) with its
   ``QuantileNormalizer`` (q01/q99, gripper dim 6 binarised), fitted on sliding 10-step chunks
   [10, 7] of scripted ``TabletopEnv`` trajectories at 10 Hz (``action_repeat=2`` of the 20 Hz
   control: the 1 s block layout's 10 actions per block), seeds 0..39 of every task; evaluated on
@@ -23,13 +24,14 @@ import json
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-VQVAE_DIRNAME = "vqvae_tabletop64"
-FAST_DIRNAME = "fast_tabletop"
+from sa_moe.assets import FAST, TEXT_TOKENIZER, VQVAE, assets_root
+
+VQVAE_DIRNAME = VQVAE
+FAST_DIRNAME = FAST
 SEED = 0
 # python -m sa_moe.plugins.vision.train_vqvae <VQVAE_ARGS> --out DIR
 VQVAE_ARGS = (
@@ -46,17 +48,17 @@ GRIPPER_DIM = 6
 
 
 def data_dir() -> Path:
-    """The package's ``sa_moe/data`` folder (where the shipped defaults live)."""
-    return Path(str(resources.files("sa_moe") / "data"))
+    """The package's ``sa_moe/assets`` folder (where the shipped defaults live)."""
+    return assets_root()
 
 
 def default_vqvae_dir() -> Path:
-    """``sa_moe/data/vqvae_tabletop64``: the shipped default image tokenizer."""
+    """``sa_moe/assets/vqvae_tabletop64``: the shipped default image tokenizer."""
     return data_dir() / VQVAE_DIRNAME
 
 
 def default_fast_dir() -> Path:
-    """``sa_moe/data/fast_tabletop``: the shipped default action tokenizer."""
+    """``sa_moe/assets/fast_tabletop``: the shipped default action tokenizer."""
     return data_dir() / FAST_DIRNAME
 
 
@@ -158,11 +160,11 @@ to beat than the training mean):
 
 Reproduce (deterministic on CPU, seeded; the weights come out bit-identical):
 
-    python -m sa_moe.plugins.defaults --what vqvae
+    python -m sa_moe.assets.regenerate --what vqvae
 
 which runs
 
-    python -m sa_moe.plugins.vision.train_vqvae {VQVAE_ARGS} --out sa_moe/data/{VQVAE_DIRNAME}
+    python -m sa_moe.plugins.vision.train_vqvae {VQVAE_ARGS} --out sa_moe/assets/{VQVAE_DIRNAME}
 """
     )
 
@@ -301,7 +303,7 @@ control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held 
 
 `fit_report.json` holds the same numbers. Reproduce (deterministic, seeded, about 35 s):
 
-    python -m sa_moe.plugins.defaults --what fast
+    python -m sa_moe.assets.regenerate --what fast
 """
     )
     return report
@@ -310,15 +312,20 @@ control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held 
 def main(argv: list[str] | None = None) -> None:
     """CLI: regenerate the shipped default tokenizers."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--what", choices=("vqvae", "fast", "all"), default="all")
+    p.add_argument("--what", choices=("text", "vqvae", "fast", "all"), default="all")
     p.add_argument(
         "--out",
         default=None,
-        help="parent folder to write into instead of sa_moe/data (gets vqvae_tabletop64/ and "
-        "fast_tabletop/)",
+        help="parent folder to write into instead of sa_moe/assets (gets tokenizer/, "
+        "vqvae_tabletop64/ and fast_tabletop/)",
     )
     a = p.parse_args(argv)
     root = Path(a.out) if a.out else data_dir()
+    if a.what in ("text", "all"):
+        from sa_moe.plugins.text.tokenizer import train_default_text_tokenizer
+
+        tok = train_default_text_tokenizer(root / TEXT_TOKENIZER)
+        print(f"wrote {root / TEXT_TOKENIZER} (vocab {tok.vocab_size})")
     if a.what in ("fast", "all"):
         r = build_fast(root / FAST_DIRNAME)
         print(json.dumps({"fast": asdict(r)}, indent=2))

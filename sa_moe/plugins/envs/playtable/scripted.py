@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -21,8 +21,8 @@ import pybullet as p
 from ..base import EnvError
 from . import scene as S
 
-if TYPE_CHECKING:
-    from .env import PlayTableEnv
+#: the env these functions drive (not imported: the env imports this module)
+PlayTableEnv = Any
 
 OPEN, CLOSE = 1.0, -1.0
 SAFE_Z = 0.15  # carrying height over the table
@@ -53,7 +53,7 @@ def grasp_yaw(block_yaw: float, prefer: float) -> float:
     return min(cands, key=lambda c: abs(_wrap(c - prefer)))
 
 
-class ScriptedExpert:
+class ScriptedDemonstrator:
     """Policy ``obs -> action [7]`` for ``env``'s current task; re-plans when the task changes."""
 
     def __init__(self, env: PlayTableEnv, action_repeat: int = 1) -> None:
