@@ -45,7 +45,7 @@ def tabletop(args: argparse.Namespace) -> None:
         for label, size in (("state only", None), ("2 cameras @128", 128)):
             sps = steps_per_second(
                 lambda size=size, robot=robot: TabletopEnv(
-                    suite="goal", task=4, image_size=size, robot=robot
+                    suite="goal", task=7, image_size=size, robot=robot
                 ),
                 args.steps,
             )

@@ -208,7 +208,7 @@ def test_random_policy_almost_never_succeeds():
 
 
 def test_expert_at_10hz_action_repeat():
-    env = TabletopEnv(suite="long", task=0, image_size=None)
+    env = TabletopEnv(suite="long", task=3, image_size=None)
     ep = env.record(seed=3, action_repeat=2)
     assert ep.success and ep.control_hz == 10.0
     assert ep.info["control_steps"] <= 2 * ep.steps
@@ -244,7 +244,7 @@ def test_record_episode_frames_actions_states_and_facts():
 
 
 def test_long_task_progress_facts_track_both_terms():
-    env = TabletopEnv(suite="long", task=0, image_size=None)  # bowl in drawer, then close it
+    env = TabletopEnv(suite="long", task=3, image_size=None)  # bowl in drawer, then close it
     ep = env.record(seed=1)
     assert ep.success
     done = [f["done"] for f in ep.facts]
@@ -256,7 +256,7 @@ def test_long_task_progress_facts_track_both_terms():
 
 
 def test_predicates_on_hand_placed_states():
-    env = TabletopEnv(suite="goal", task=3, image_size=None)
+    env = TabletopEnv(suite="goal", task=6, image_size=None)
     env.reset(seed=0)
     d = env.data
     bowl, cheese = env._qadr["black_bowl_1"], env._qadr["cream_cheese"]
@@ -317,8 +317,8 @@ def test_scripted_demonstrator_full_sweep(suite, task):
 
 def test_rendering_does_not_change_the_simulation():
     """The state-only sweep stands for the rendered one: identical actions and states."""
-    a = TabletopEnv(suite="long", task=1, image_size=None)
-    b = TabletopEnv(suite="long", task=1, image_size=32)
+    a = TabletopEnv(suite="long", task=2, image_size=None)
+    b = TabletopEnv(suite="long", task=2, image_size=32)
     ea, eb = a.record(seed=4), b.record(seed=4)
     np.testing.assert_array_equal(ea.actions, eb.actions)
     np.testing.assert_array_equal(ea.states[-1]["eef_pos"], eb.states[-1]["eef_pos"])
@@ -328,7 +328,7 @@ def test_rendering_does_not_change_the_simulation():
 
 
 def test_context_grounded_questions_follow_the_episode():
-    env = TabletopEnv(suite="goal", task=9, image_size=None)  # open the drawer, bowl inside
+    env = TabletopEnv(suite="goal", task=3, image_size=None)  # open the drawer, bowl inside
     ep = env.record(seed=2)
     assert ep.success
     first = dict(env.questions(ep.facts[0]))
@@ -376,7 +376,7 @@ def test_arm_ik_tracks_the_libero_delta_convention():
 
 
 @pytest.mark.parametrize(
-    ("suite", "task"), [("spatial", 4), ("object", 2), ("goal", 4), ("long", 0), ("long", 7)]
+    ("suite", "task"), [("spatial", 4), ("object", 2), ("goal", 7), ("long", 3), ("long", 7)]
 )
 def test_scripted_demonstrator_with_the_arm(suite, task):
     env = TabletopEnv(suite=suite, task=task, image_size=None, robot="arm")
@@ -479,3 +479,20 @@ def test_gripper_force_torque_reads_contact_during_a_grasp():
     env.close()
     assert peak_free == 0.0
     assert 0.5 < peak_held < 50.0
+
+
+def test_goal_and_long_task_indices_follow_libero_where_the_task_exists():
+    from sa_moe.plugins.envs.tabletop.suites import TASKS
+
+    libero_goal = {0: "open_drawer", 1: "bowl_on_stove", 2: "wine_on_cabinet",
+                   3: "open_drawer_bowl_inside", 4: "bowl_on_cabinet", 6: "cheese_in_bowl",
+                   7: "turn_on_stove", 8: "bowl_on_plate"}  # fmt: skip
+    libero_10 = {0: "soup_sauce_basket", 1: "cheese_butter_basket", 3: "bowl_in_drawer_close"}
+    for suite, want in (("goal", libero_goal), ("long", libero_10)):
+        tasks = TASKS[suite]
+        assert [t.index for t in tasks] == list(range(10))
+        assert {i: tasks[i].name for i in want} == want
+    # reordering kept every task's initial states: they are seeded by the task, not its slot
+    env = TabletopEnv(suite="long", task="bowl_in_drawer_close", image_size=None)
+    assert env.spec.index == 3 and env.spec.state_key == 0
+    env.close()

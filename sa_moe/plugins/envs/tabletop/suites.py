@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -69,6 +69,9 @@ class TaskSpec:
     init_drawer: float = 0.0
     init_knob: float = 0.0
     meta: dict[str, str] = field(default_factory=dict)
+    #: seeds the task's initial states (the index it was defined with), so reordering a suite to
+    #: LIBERO's order keeps every task's 50 states; -1 = ``index``
+    state_key: int = -1
 
     @property
     def goal(self) -> Goal:
@@ -481,11 +484,50 @@ def _long_tasks() -> list[TaskSpec]:
     ]
 
 
+#: Task order of the goal and long suites: LIBERO's (``libero_goal``, ``libero_10`` in LIBERO's
+#: ``libero_suite_task_map.py``) where the same task exists here, so index k names the same task in
+#: both; tasks LIBERO has and we do not (push the plate, the wine rack; the caddy, microwave and
+#: moka-pot scenes) leave their index to one of ours. spatial and object match LIBERO as defined.
+LIBERO_ORDER: dict[str, tuple[str, ...]] = {
+    "goal": (
+        "open_drawer",  # open_the_middle_drawer_of_the_cabinet
+        "bowl_on_stove",  # put_the_bowl_on_the_stove
+        "wine_on_cabinet",  # put_the_wine_bottle_on_top_of_the_cabinet
+        "open_drawer_bowl_inside",  # open_the_top_drawer_and_put_the_bowl_inside
+        "bowl_on_cabinet",  # put_the_bowl_on_top_of_the_cabinet
+        "cheese_on_plate",  # (LIBERO: push_the_plate_to_the_front_of_the_stove)
+        "cheese_in_bowl",  # put_the_cream_cheese_in_the_bowl
+        "turn_on_stove",  # turn_on_the_stove
+        "bowl_on_plate",  # put_the_bowl_on_the_plate
+        "cheese_on_cabinet",  # (LIBERO: put_the_wine_bottle_on_the_rack)
+    ),
+    "long": (
+        "soup_sauce_basket",  # put_both_the_alphabet_soup_and_the_tomato_sauce_in_the_basket
+        "cheese_butter_basket",  # put_both_the_cream_cheese_box_and_the_butter_in_the_basket
+        "stove_on_bowl_on_stove",  # turn_on_the_stove_and_put_the_moka_pot_on_it (a bowl here)
+        "bowl_in_drawer_close",  # put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it
+        "open_drawer_cheese_inside",  # (LIBERO: the two mugs on the plates)
+        "bowl_on_plate_stove_on",  # (LIBERO: the book in the caddy)
+        "mug_plate_pudding_basket",  # put_the_white_mug_on_the_plate_and_the_chocolate_pudding...
+        "stove_off_wine_cabinet",  # (LIBERO: soup and cream cheese in the basket)
+        "stack_cubes_on_plate",  # (LIBERO: both moka pots on the stove)
+        "close_drawer_ketchup_basket",  # (LIBERO: the mug in the microwave)
+    ),
+}
+
+
+def _libero_order(suite: str, tasks: list[TaskSpec]) -> list[TaskSpec]:
+    by_name = {t.name: t for t in tasks}
+    order = LIBERO_ORDER[suite]
+    assert sorted(order) == sorted(by_name), (suite, order)
+    return [replace(by_name[n], index=i, state_key=by_name[n].index) for i, n in enumerate(order)]
+
+
 TASKS: dict[str, list[TaskSpec]] = {
     "spatial": _spatial_tasks(),
     "object": _object_tasks(),
-    "goal": _goal_tasks(),
-    "long": _long_tasks(),
+    "goal": _libero_order("goal", _goal_tasks()),
+    "long": _libero_order("long", _long_tasks()),
 }
 
 
@@ -510,7 +552,8 @@ def get_task(suite: str, task: int | str) -> TaskSpec:
 
 def initial_layout(spec: TaskSpec, seed: int) -> Layout:
     """The seeded initial state ``seed`` of a task (0..49 are the benchmark's fixed states)."""
-    rng = np.random.default_rng([SUITES.index(spec.suite), spec.index, int(seed)])
+    key = spec.index if spec.state_key < 0 else spec.state_key
+    rng = np.random.default_rng([SUITES.index(spec.suite), key, int(seed)])
     lay = spec.layout(rng)
     if spec.suite != "spatial":
         lay.drawer, lay.knob = spec.init_drawer, spec.init_knob
