@@ -92,7 +92,7 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     _number(run, "seconds")
     out_dir = _out_dir(cfg)
     with open_dict(cfg):
-        if run.get("image_size") is not None:
+        if run.get("image_size") is not None and "image_size" in cfg.env:
             cfg.env.image_size = int(_number(run, "image_size", int))
     system = build(cfg)
     env = system.env
@@ -106,6 +106,13 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
         max_action_tokens=int(run.max_action_tokens),
         speech_output=system.speech_output,
     )
+    for name in session.unfed:
+        seg = session.layout.segment(name)
+        console.print(
+            f"notice: segment {name!r} (modality {seg.modality!r}) has no modality in this "
+            f"experiment and stays empty; add modalities.{seg.modality}",
+            highlight=False,
+        )
     voice = system.voice
     steps_per_action = max(1, round(float(env.control_hz) / _number(run, "actions_per_second")))
     console.print(

@@ -30,6 +30,7 @@ paths:
   speech_encoder: null   # the streaming speech encoder's weights
   image_tokenizer: null  # Emu3 VQ-VAE
   action_tokenizer: null # a fitted FAST tokenizer directory
+  calvin_dataset: null   # a CALVIN dataset split (env=calvin)
 
 model:
   experts: []            # expert names in route order (route id = index); set by the experiment

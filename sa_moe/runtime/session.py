@@ -15,8 +15,8 @@ actions the model emits, passes its words on while acting, and holds the arm onc
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+import warnings
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -28,66 +28,11 @@ from sa_moe.sequence import BlockEvents, HistoryPolicy
 
 from .backends import Backend, IncrementalBackend, ReprefillBackend
 from .behaviour import CANCEL_PHRASE
+from .blocks import BlockInput, BlockOutput, ItemOutput
 from .decoder import OutputDecoder, output_specs
 from .errors import RuntimeSetupError
 from .latency import STAGES, StageClock
 from .state import StreamState
-
-
-@dataclass
-class BlockInput:
-    """One block of input. audio: the user's channel [S] (or [B, S]) float in [-1, 1] at 16 kHz;
-    obs: observation key -> array (the latest frame uint8 [H, W, 3], or a series of the block's
-    readings [n, ...]; a leading batch dim when B > 1), as the env's observations name them."""
-
-    audio: np.ndarray | torch.Tensor
-    obs: Mapping[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class ItemOutput:
-    """What one batch item said and did in one block.
-
-    outputs: output segment -> ``Decoded`` (ids, words, actions, problems); text: the words said
-    ('' when silent); hidden: [n_words, hidden] states at the word positions (for speech output);
-    actions: [T, D] to execute, or None when there is nothing to do or the arm is held; acting:
-    a real (non-fill) action chunk is executed; cancelled: the arm is held after the cancel phrase;
-    problems: every repair, named; audio: the speech output's chunk (None without one).
-    """
-
-    outputs: dict[str, Decoded]
-    text: str
-    silence: bool
-    answer_ended: bool
-    hidden: torch.Tensor | None
-    actions: np.ndarray | None
-    acting: bool
-    cancelled: bool
-    problems: list[str]
-    audio: np.ndarray | None = None
-
-
-@dataclass
-class BlockOutput:
-    """One block's outputs: per-item results, per-stage seconds and the real-time factor."""
-
-    block: int
-    items: list[ItemOutput]
-    timings: dict[str, float]
-    block_seconds: float
-
-    @property
-    def compute_seconds(self) -> float:
-        return float(sum(self.timings.values()))
-
-    @property
-    def realtime_factor(self) -> float:
-        """Compute time / block duration (< 1: faster than real time)."""
-        return self.compute_seconds / self.block_seconds
-
-    @property
-    def overran(self) -> bool:
-        return self.realtime_factor > 1.0
 
 
 class DuplexSession:
@@ -139,11 +84,23 @@ class DuplexSession:
         self.policy = HistoryPolicy.from_layout(lay)
         self.builder = system.sequence_builder(padding_side="left", apply_history=apply_history)
         self.inputs = []  # (segment, modality, source) of every live input stream
+        #: active input segments that no modality feeds (they hold their fill every block)
+        self.unfed: list[str] = []
         for seg in lay.segments:
+            if seg.is_output or not lay.is_active(seg):
+                continue
             mod = system.modality(seg.name)
-            src = mod.source(seg) if mod is not None and not seg.is_output else None
-            if src is not None and lay.is_active(seg):
+            src = mod.source(seg) if mod is not None else None
+            if src is not None:
                 self.inputs.append((seg, mod, src))
+            elif mod is None:
+                self.unfed.append(seg.name)
+        if self.unfed:
+            warnings.warn(
+                f"input segment(s) {self.unfed} have no modality in this system (no "
+                "modalities.<name> for their kind): they hold their fill in every block",
+                stacklevel=2,
+            )
         sampling = {"temperature": temperature, "top_k": top_k}
         self.decoder = OutputDecoder(system, output_specs(system, max_action_tokens), sampling)
         if isinstance(backend, str):

@@ -240,13 +240,13 @@ class SequenceBuilder:
         block: int,
         start_position: int,
         *,
-        stop_at: str | None = "text_out",
+        stop_at: str | None = None,
         prompt_ids: Sequence[int] | None = None,
     ) -> SequenceBatch:
         """The rows the runtime appends for one block (B = 1), without rebuilding the history.
 
         Emits the block's segments in order, up to and including the start token of ``stop_at``
-        (the first generated segment; None = the whole block, outputs included), at positions
+        (e.g. the first output segment, where decoding starts; None = the whole block), at positions
         ``start_position, start_position + 1, ...``. With ``prompt_ids`` the prompt segment comes
         first: pass them (possibly empty) on the stream's first call when the layout has a prompt,
         as ``build`` always emits the prompt segment. Equals the matching columns of ``build`` for the same

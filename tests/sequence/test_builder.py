@@ -297,7 +297,7 @@ def test_block_rows_equal_the_full_streams_columns():
     for k in range(3):
         first = full.spans[(0, -1, "prompt")] if k == 0 else full.spans[(0, k, "speech_in")]
         end = full.spans[(0, k, "text_out")][0] + 1  # through <|text_start|>
-        rows = b.block_rows(tl.blocks[k], k, first[0], prompt_ids=tl.prompt_ids if k == 0 else None)
+        rows = b.block_rows(tl.blocks[k], k, first[0], prompt_ids=tl.prompt_ids if k == 0 else None, stop_at="text_out")
         for f in fields:
             want = getattr(full, f)[:, first[0] : end].clone()
             if f == "labels":
