@@ -75,11 +75,12 @@ def every_task_frames(
     Records ``max_steps`` control steps at 10 Hz from initial state ``seed`` and keeps every
     ``every``-th observation: {camera: uint8 [40 * ceil(max_steps / 2 / every), size, size, 3]}.
     """
-    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+    from sa_moe.plugins.envs.tabletop import SUITES, TabletopEnv
+    from sa_moe.plugins.envs.tabletop.suites import tasks_in_definition_order
 
     out: dict[str, list[np.ndarray]] = {c: [] for c in CAMERAS}
     for suite in SUITES:
-        for task in range(len(TASKS[suite])):
+        for task in tasks_in_definition_order(suite):
             env = TabletopEnv(suite, task, image_size=size, cameras=CAMERAS)
             try:
                 ep = env.record(seed=seed, action_repeat=FAST_ACTION_REPEAT, max_steps=max_steps)
@@ -178,11 +179,12 @@ def tabletop_action_trajectories(
     Returns float64 arrays [L, 7] at ``20 / action_repeat`` Hz (episodes shorter than the FAST
     horizon are dropped).
     """
-    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+    from sa_moe.plugins.envs.tabletop import SUITES, TabletopEnv
+    from sa_moe.plugins.envs.tabletop.suites import tasks_in_definition_order
 
     out = []
     for suite in SUITES:
-        for task in range(len(TASKS[suite])):
+        for task in tasks_in_definition_order(suite):
             env = TabletopEnv(suite, task, image_size=None)
             try:
                 for s in seeds:

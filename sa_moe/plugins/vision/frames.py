@@ -129,9 +129,10 @@ def tabletop_env_frames(
     Cycles over every suite and task, initial state ``seed + k`` for the k-th visit, and keeps
     every recorded observation of the chosen cameras until n frames: uint8 [n, size, size, 3].
     """
-    from sa_moe.plugins.envs.tabletop import SUITES, TASKS, TabletopEnv
+    from sa_moe.plugins.envs.tabletop import SUITES, TabletopEnv
+    from sa_moe.plugins.envs.tabletop.suites import tasks_in_definition_order
 
-    combos = [(s, t) for s in SUITES for t in range(len(TASKS[s]))]
+    combos = [(s, t) for s in SUITES for t in tasks_in_definition_order(s)]
     out: list[np.ndarray] = []
     visit = 0
     while sum(len(f) for f in out) < n:

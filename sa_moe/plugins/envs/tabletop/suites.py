@@ -531,6 +531,17 @@ TASKS: dict[str, list[TaskSpec]] = {
 }
 
 
+def tasks_in_definition_order(suite: str) -> list[int]:
+    """Task indices of ``suite`` in the order the tasks were defined (the order the shipped
+    assets were generated in, before goal/long followed LIBERO's), so regenerating them stays
+    byte-identical."""
+    tasks = TASKS[suite]
+    return sorted(
+        range(len(tasks)),
+        key=lambda i: tasks[i].index if tasks[i].state_key < 0 else tasks[i].state_key,
+    )
+
+
 def get_task(suite: str, task: int | str) -> TaskSpec:
     """Look a task up by suite and index (or name); raises EnvError listing what exists."""
     if suite not in TASKS:
