@@ -94,6 +94,9 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     with open_dict(cfg):
         if run.get("image_size") is not None and "image_size" in cfg.env:
             cfg.env.image_size = int(_number(run, "image_size", int))
+    from sa_moe.runtime.threads import use_streaming_threads
+
+    threads = use_streaming_threads(run.get("threads", "auto"))
     system = build(cfg)
     env = system.env
     script = script_from_config(run, env.instruction)
@@ -117,7 +120,8 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     steps_per_action = max(1, round(float(env.control_hz) / _number(run, "actions_per_second")))
     console.print(
         f"[bold]{cfg.name}[/] on [bold]{env.task_name}[/]: "
-        f"{len(script)} utterance(s), {run.seconds:g} s, backend {run.backend}",
+        f"{len(script)} utterance(s), {_number(run, 'seconds'):g} s, backend {run.backend}, "
+        f"{threads} thread(s)",
         highlight=False,
     )
     try:

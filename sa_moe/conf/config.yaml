@@ -65,6 +65,7 @@ run:
   image_size: 64           # camera size fed to the image tokenizer
   actions_per_second: 10   # 10 actions per 1 s block; each held for control_hz / 10 env steps
   pace: false              # sleep so each block takes its real duration
+  threads: auto            # intra-op threads: auto (1 on <= 4 cores; robust beside busy processes) | N
   progress: true
   out_dir: null            # alias of `out`
 
