@@ -54,6 +54,30 @@ class Env(Protocol):
     def close(self) -> None: ...
 
 
+class CalvinConventions:
+    """``Env`` members shared by the CALVIN-like play table and the real CALVIN adapter: the
+    task name (``self.task``), the rendered ``self.cameras`` under CALVIN's keys, no series."""
+
+    task: str | None
+    cameras: tuple[str, ...]
+
+    @property
+    def task_name(self) -> str:
+        """The current task's name (``""`` before one is chosen)."""
+        return "" if self.task is None else str(self.task)
+
+    @property
+    def camera_keys(self) -> dict[str, str]:
+        """Camera role -> observation key, for the rendered cameras (CALVIN's keys)."""
+        roles = {"rgb_static": "front", "rgb_gripper": "wrist"}
+        return {roles[c]: c for c in self.cameras}
+
+    @property
+    def observation_rates(self) -> dict[str, float]:
+        """No series observations."""
+        return {}
+
+
 def check_env(env: Any) -> Env:
     """``env`` if it implements ``Env``, else EnvError naming the missing members."""
     members = ("name", "control_hz", "action_dim", "task_name", "instruction", "camera_keys",

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sa_moe.plugins.envs.base import EnvError, validate_action
+from sa_moe.plugins.envs.base import CalvinConventions, EnvError, validate_action
 from sa_moe.plugins.envs.playtable.tasks import TASK_NAMES, TASKS
 
 CAMERAS = ("rgb_static", "rgb_gripper")
@@ -58,7 +58,7 @@ def _default_tasks_config() -> Path:
     return root / "conf" / "callbacks" / "rollout" / "tasks" / "new_playtable_tasks.yaml"
 
 
-class CalvinEnv:
+class CalvinEnv(CalvinConventions):
     """The real CALVIN play table with ``PlayTableEnv``'s API.
 
     ``reset(seed, options={"state": symbolic})`` places the scene in a CALVIN start state
@@ -116,22 +116,6 @@ class CalvinEnv:
         self._start: dict | None = None
         self._steps = 0
         self._obs_raw: dict | None = None
-
-    @property
-    def task_name(self) -> str:
-        """The current task's name (``""`` before one is chosen)."""
-        return "" if self.task is None else str(self.task)
-
-    @property
-    def camera_keys(self) -> dict[str, str]:
-        """Camera role -> observation key, for the rendered cameras (CALVIN's keys)."""
-        roles = {"rgb_static": "front", "rgb_gripper": "wrist"}
-        return {roles[c]: c for c in self.cameras}
-
-    @property
-    def observation_rates(self) -> dict[str, float]:
-        """No series observations."""
-        return {}
 
     @property
     def instruction(self) -> str:

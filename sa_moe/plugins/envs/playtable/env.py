@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from ..base import DefectiveInstruction, EnvError, Episode, validate_action
+from ..base import CalvinConventions, DefectiveInstruction, EnvError, Episode, validate_action
 from . import scene as S
 from .tasks import TASK_NAMES, TASKS, Snapshot, SymState, start_states_for
 
@@ -32,7 +32,7 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-class PlayTableEnv:
+class PlayTableEnv(CalvinConventions):
     """CALVIN-like play table (PyBullet).
 
     Args:
@@ -104,22 +104,6 @@ class PlayTableEnv:
         self.seed: int | None = None
 
     # ------------------------------------------------------------------ properties
-    @property
-    def task_name(self) -> str:
-        """The current task's name (``""`` before one is chosen)."""
-        return "" if self.task is None else str(self.task)
-
-    @property
-    def camera_keys(self) -> dict[str, str]:
-        """Camera role -> observation key, for the rendered cameras (CALVIN's keys)."""
-        roles = {"rgb_static": "front", "rgb_gripper": "wrist"}
-        return {roles[c]: c for c in self.cameras}
-
-    @property
-    def observation_rates(self) -> dict[str, float]:
-        """No series observations."""
-        return {}
-
     @property
     def instruction(self) -> str:
         """The current task's natural-language instruction (CALVIN's annotation)."""
