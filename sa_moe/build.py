@@ -171,9 +171,17 @@ def attach_vocabulary(
     for expert in layout.experts:
         for tok, i in token_ids.ids(expert).items():
             ranges[expert].append((i, i, f"special {tok}"))
-    for m in modalities.values():
+    for name, m in modalities.items():
         for expert, rs in m.id_ranges().items():
-            ranges[expert].extend(rs)
+            if expert not in ranges:
+                raise BuildError(
+                    f"modality {name!r} reports ids of expert {expert!r}, which the model does not "
+                    f"have (experts: {list(experts)})"
+                )
+            # one modality may report a range once per segment; two modalities never share one
+            ranges[expert].extend(
+                dict.fromkeys((lo, hi, f"{what} ({name})") for lo, hi, what in rs)
+            )
     for expert, rs in ranges.items():
         vocab = experts[expert].vocab_size
         for lo, hi, what in rs:
@@ -183,13 +191,14 @@ def attach_vocabulary(
                     f"{vocab}; move the range (vocab.image_offset / vocab.fast_last_id) or grow "
                     "the expert's vocab_size"
                 )
-        rs = sorted(set(rs))
+        rs = sorted(rs)
         for (lo1, hi1, w1), (lo2, hi2, w2) in zip(rs, rs[1:]):
-            if lo2 <= hi1 and (w1, lo1, hi1) != (w2, lo2, hi2):
+            if lo2 <= hi1:
                 raise BuildError(
                     f"expert {expert!r}: {w1} ids [{lo1}, {hi1}] overlap {w2} ids [{lo2}, {hi2}]; "
-                    "each id means one thing: move a range (vocab.image_offset, "
-                    "vocab.fast_last_id) or grow the expert's vocab_size"
+                    "each id means one thing: move one of the ranges (for the first-party "
+                    "modalities vocab.image_offset / vocab.fast_last_id) or grow the expert's "
+                    "vocab_size"
                 )
     fill_ids: dict[str, list[int]] = {}
     for seg in layout.segments:
@@ -289,8 +298,8 @@ def _resolve_ref(built: System | None, ref: str, where: str) -> Any:
     have = [] if built is None else [f"{g}.{n}" for g in groups for n in getattr(built, g)]
     raise BuildError(
         f"{where}: {ref!r} is not built (yet); refs name an object built earlier: "
-        f"{', '.join(have) or 'nothing built'} (order: experts, layout, tokenizers, encoders, "
-        "layout, env)"
+        f"{', '.join(have) or 'nothing built'} (order: experts, tokenizers, encoders, "
+        "modalities, layout, env)"
     )
 
 
@@ -473,7 +482,18 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
             _plugin_group(system, "encoders", "encoder")
         if "modalities" in wanted:
             _plugin_group(system, "modalities", "modality")
-            system.modalities = {_spec_name(n, m): m for n, m in system.modalities.items()}
+            by_spec: dict[str, str] = {}
+            for n, m in system.modalities.items():
+                spec = _spec_name(n, m)
+                if spec in by_spec:
+                    raise BuildError(
+                        f"modalities.{by_spec[spec]} and modalities.{n} both build modality "
+                        f"{spec!r}; a layout segment names one modality: keep one of the two"
+                    )
+                by_spec[spec] = n
+            system.modalities = {
+                by_spec_name: system.modalities[n] for by_spec_name, n in by_spec.items()
+            }
         env = None
         if "env" in wanted and cfg.get("env") is not None:
             env = instantiate_plugin("env", cfg.env, "env", system)

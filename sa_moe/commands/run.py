@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -22,21 +23,30 @@ class RunConfigError(SaMoeError, ValueError):
     """A ``run.*`` setting that cannot work (names the key, the value and the fix)."""
 
 
-def _number(run: DictConfig, key: str, kind: type = float) -> float:
+def _number(run: DictConfig, key: str, kind: type = float, *, positive: bool = False) -> float:
     value = run.get(key)
     try:
-        return kind(value)
+        out = kind(value)
     except (TypeError, ValueError):
         raise RunConfigError(
             f"run.{key}={value!r} is not a {kind.__name__}; pass e.g. run.{key}=20"
         ) from None
+    if positive and not out > 0:
+        raise RunConfigError(f"run.{key}={value!r} must be > 0")
+    return out
 
 
 def script_from_config(run: DictConfig, instruction: str) -> list[Utterance]:
     """The spoken script: the env's instruction at ``run.instruction_at``, then ``run.events``;
     an event outside ``[0, run.seconds)`` is refused (it would never be spoken)."""
-    seconds = _number(run, "seconds")
-    script = [Utterance(_number(run, "instruction_at"), instruction, "instruction")]
+    seconds = _number(run, "seconds", positive=True)
+    at = _number(run, "instruction_at")
+    if not 0 <= at < seconds:
+        raise RunConfigError(
+            f"run.instruction_at={at:g} is outside the {seconds:g} s script; the instruction would "
+            "never be spoken: give 0 <= run.instruction_at < run.seconds"
+        )
+    script = [Utterance(at, instruction, "instruction")]
     for i, ev in enumerate(run.get("events") or []):
         if "at" not in ev or "text" not in ev:
             raise RunConfigError(
@@ -89,7 +99,9 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
         raise RunConfigError(
             f"run.backend={run.backend!r}; choose run.backend=incremental or run.backend=reprefill"
         )
-    _number(run, "seconds")
+    _number(run, "seconds", positive=True)
+    _number(run, "actions_per_second", positive=True)
+    _number(run, "max_action_tokens", int, positive=True)
     out_dir = _out_dir(cfg)
     with open_dict(cfg):
         if run.get("image_size") is not None and "image_size" in cfg.env:
@@ -100,15 +112,17 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     system = build(cfg)
     env = system.env
     script = script_from_config(run, env.instruction)
-    session = DuplexSession(
-        system,
-        backend=run.backend,
-        task=run.task,
-        temperature=float(run.temperature),
-        seed=int(cfg.seed),
-        max_action_tokens=int(run.max_action_tokens),
-        speech_output=system.speech_output,
-    )
+    with warnings.catch_warnings():  # unfed segments: told below, once, as a notice
+        warnings.simplefilter("ignore")
+        session = DuplexSession(
+            system,
+            backend=run.backend,
+            task=run.task,
+            temperature=float(run.temperature),
+            seed=int(cfg.seed),
+            max_action_tokens=int(run.max_action_tokens),
+            speech_output=system.speech_output,
+        )
     for name in session.unfed:
         seg = session.layout.segment(name)
         console.print(

@@ -20,6 +20,8 @@ class Backend(Protocol):
     """How a block's inputs reach the model."""
 
     name: str
+    #: whether the session keeps every block's events and raw streams for this backend
+    needs_history: bool
 
     def check_batch(self, batch: int) -> None:
         """Refuse a batch size the backend cannot run."""
@@ -38,6 +40,7 @@ class IncrementalBackend:
     """Append each block's rows to the cache (queued forced rows first); evict by history."""
 
     name = "incremental"
+    needs_history = False
 
     def __init__(self, session: Any, apply_history: bool = True) -> None:
         self.s = session
@@ -102,6 +105,7 @@ class ReprefillBackend:
     """Rebuild the whole context every block (batch size 1), re-encoding stateful streams."""
 
     name = "reprefill"
+    needs_history = True
 
     def __init__(self, session: Any) -> None:
         self.s = session

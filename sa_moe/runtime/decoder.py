@@ -46,6 +46,14 @@ class OutputSpec:
 def output_specs(system: Any, max_frame_tokens: int) -> list[OutputSpec]:
     """One ``OutputSpec`` per output segment of ``system.layout`` (in block order)."""
     lay, ids = system.layout, system.token_ids
+    first = lay.segments.index(lay.output_segments[0])
+    late = [s.name for s in lay.segments[first:] if not s.is_output]
+    if late:
+        raise RuntimeSetupError(
+            f"layout {lay.name!r}: input segment(s) {late} come after the first output segment "
+            f"{lay.output_segments[0].name!r}; a duplex session feeds a block's inputs before it "
+            "decodes, so put every input segment before the outputs"
+        )
     specs = []
     for seg in lay.output_segments:
         mod = system.modality(seg.name)
@@ -54,6 +62,12 @@ def output_specs(system: Any, max_frame_tokens: int) -> list[OutputSpec]:
                 f"output segment {seg.name!r} has modality {seg.modality!r}, but the experiment "
                 f"builds no such modality; add modalities.{seg.modality} (`sa-moe plugins --kind "
                 "modality` lists them)"
+            )
+        max_new = mod.max_new_ids(seg, max_frame_tokens)
+        if max_new < 1:
+            raise RuntimeSetupError(
+                f"output segment {seg.name!r} may generate {max_new} ids per block; its budget "
+                "(or max_action_tokens for a frame budget) must be >= 1"
             )
         fill = system.fill_ids.get(seg.name)
         if seg.fill == "silence":
@@ -68,7 +82,7 @@ def output_specs(system: Any, max_frame_tokens: int) -> list[OutputSpec]:
                 end=ids.id(seg.expert, seg.end_token),
                 stops=tuple(ids.id(seg.expert, m) for m in mod.stop_markers(seg)),
                 allowed=mod.allowed_ids(seg),
-                max_new=mod.max_new_ids(seg, max_frame_tokens),
+                max_new=max_new,
                 fill=tuple(fill) if fill is not None else None,
                 active=lay.is_active(seg),
             )

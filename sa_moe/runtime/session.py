@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from sa_moe.errors import StreamError
-from sa_moe.modality import AUDIO, Decoded
+from sa_moe.modality import AUDIO, Decoded, Modality
 from sa_moe.sequence import BlockEvents, HistoryPolicy
 
 from .backends import Backend, IncrementalBackend, ReprefillBackend
@@ -95,6 +95,9 @@ class DuplexSession:
                 self.inputs.append((seg, mod, src))
             elif mod is None:
                 self.unfed.append(seg.name)
+        self._reencoding = {
+            seg.name for seg, mod, _ in self.inputs if type(mod).reencode is not Modality.reencode
+        }
         if self.unfed:
             warnings.warn(
                 f"input segment(s) {self.unfed} have no modality in this system (no "
@@ -139,7 +142,7 @@ class DuplexSession:
         b = batch_size or self.state.batch
         self.backend.check_batch(b)
         cache = self.system.model.new_cache(b)
-        keep = isinstance(self.backend, ReprefillBackend)
+        keep = bool(getattr(self.backend, "needs_history", False))
         self.state = StreamState.fresh(b, cache, self.seed, keep_events=keep)
         for _, mod, _ in self.inputs:
             mod.reset(b)
@@ -166,7 +169,11 @@ class DuplexSession:
 
     def reencodable(self, state: StreamState) -> list[tuple[Any, Any, list[Any]]]:
         """(segment, modality, raw blocks so far) of every input stream (re-prefill)."""
-        return [(seg, mod, [r[seg.name] for r in state.raws]) for seg, mod, _ in self.inputs]
+        return [
+            (seg, mod, [r[seg.name] for r in state.raws])
+            for seg, mod, _ in self.inputs
+            if seg.name in self._reencoding
+        ]
 
     # ---- one block --------------------------------------------------------------------------
     @torch.no_grad()
@@ -180,8 +187,8 @@ class DuplexSession:
             content = {seg.name: mod.encode(seg, raws[seg.name], block=st.block)
                        for seg, mod, _ in self.inputs}  # fmt: skip
             events = [BlockEvents({k: v[i] for k, v in content.items()}) for i in range(st.batch)]
-            if st.events:
-                st.raws.append(raws)
+            if st.events:  # only streams whose modality re-encodes (the re-prefill baseline)
+                st.raws.append({k: v for k, v in raws.items() if k in self._reencoding})
             self.backend.reencode(st, events)
         with clock("prefill"):
             logits = self.backend.prefill(st, events)

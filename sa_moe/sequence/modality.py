@@ -53,7 +53,7 @@ class ModalitySpec:
         if self.start_token == self.end_token:
             raise ModalitySpecError(
                 f"ModalitySpec {self.name!r}: start and end token are both {self.start_token!r}; "
-                "the parser could not tell a segment's start from its end"
+                "a decoder could not tell a segment's start from its end"
             )
 
 

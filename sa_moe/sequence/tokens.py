@@ -67,8 +67,8 @@ class SupportsSpecialTokens(Protocol):
 class SpecialTokenIds:
     """Ids of the layout's special tokens in each expert's vocabulary.
 
-    ``by_expert[expert_name][token] -> id``. Built by ``TimeBlockLayout.attach``; the builder and
-    the parser read ids from here, never from a tokenizer.
+    ``by_expert[expert_name][token] -> id``. Built by ``TimeBlockLayout.attach``; the builder, the
+    modalities and the runtime read ids from here, never from a tokenizer.
     """
 
     by_expert: Mapping[str, Mapping[str, int]]

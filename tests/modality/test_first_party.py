@@ -27,7 +27,12 @@ def sid(system, seg, token):
 
 
 def test_pipelines_are_explicit_and_ordered(system):
-    assert system.modalities["action"].pipeline.names() == ["normalize", "fast", "vocab", "binarize_gripper"]
+    assert system.modalities["action"].pipeline.names() == [
+        "binarize_gripper",
+        "normalize",
+        "fast",
+        "vocab",
+    ]
     assert system.modalities["image"].pipeline.names() == ["vq", "vocab"]
     assert system.modalities["speech"].pipeline.names() == ["fbank", "encoder", "adapter"]
     assert system.modalities["text"].pipeline.names() == ["bpe"]
@@ -46,6 +51,14 @@ def test_text_decoding_names_every_repair(system):
     assert d.is_fill and d.words == "" and not d.ended and d.problems == []
     d = mod.decode(seg, [words[0], sid(system, seg, tk.SPEECH_START), words[1]])
     assert d.problems == ["text: unexpected special token <|speech_start|> dropped"]
+    # the text segment can never generate another segment's boundary tokens or <|endoftext|>
+    allowed = set(mod.allowed_ids(seg).tolist())
+    others = {
+        system.token_ids.id(seg.expert, t) for t in (tk.SPEECH_START, tk.TEXT_END, tk.PROMPT_START)
+    }
+    tok = system.modalities["text"].tokenizer.hf
+    assert not allowed & others and tok.convert_tokens_to_ids("<|endoftext|>") not in allowed
+    assert sid(system, seg, tk.SILENCE) in allowed and set(words) <= allowed
     d = mod.decode(seg, [words[0], S, words[1]])
     assert d.problems == ["text: 1 id(s) after <|silence|> ignored"]
     d = mod.decode(seg, [words[0]] * 9)
@@ -69,6 +82,8 @@ def test_action_round_trip_repairs_and_fill(system, fast_tok):
     assert d.actions is None and d.problems == ["action: no FAST ids to decode"] and d.is_fill
     d = mod.decode(seg, ids[:2])
     assert d.actions.shape == (10, 7) and d.problems[0].startswith("action: malformed FAST ids (")
+    # the pipeline is what runs: its decode (bottom-up) gives decode()'s actions
+    np.testing.assert_array_equal(mod.pipeline_for(seg).decode(ids), mod.decode(seg, ids).actions)
     fill = system.fill_ids["action_out"]
     assert fill == mod.encode_chunk(seg, np.tile([0, 0, 0, 0, 0, 0, -1.0], (10, 1)))
     assert mod.decode(seg, fill).is_fill
@@ -83,9 +98,12 @@ def test_vocabulary_ranges_are_proven_disjoint(fast_tok):
 
     good = make_system(fast_tok)
     img = good.modalities["image"]
-    with pytest.raises(BuildError, match=r"expert 'action': image ids \[1000, 1255\] overlap FAST ids \[1144, 1399\]"):
+    with pytest.raises(
+        BuildError,
+        match=r"expert .action.: image \(image\) ids \[1000, 1255\] overlap FAST \(action\) ids \[1144, 1399\]",
+    ):
         bad = ImageModality(img.tokenizer, cameras=img.roles, offset=1000)
         System.assemble(good.experts, good.layout, [*others(good), bad])
-    with pytest.raises(BuildError, match=r"image ids \[1300, 1555\] fall outside its vocabulary"):
+    with pytest.raises(BuildError, match=r"image \(image\) ids \[1300, 1555\] fall outside its vocabulary of 1404"):
         bad = ImageModality(img.tokenizer, cameras=img.roles, offset=1300)
         System.assemble(good.experts, good.layout, [*others(good), bad])

@@ -15,6 +15,9 @@ def test_first_party_modalities_are_ordinary_registered_plugins():
         ("action", ActionModality, modality.ACTION),
     ):
         assert manager.lookup("modality", name) is cls and cls.spec is spec
-        assert f"sa_moe.plugins.{'vision' if name == 'image' else name}" in manager.entry("modality", name).source
+        assert (
+            f"sa_moe.plugins.{'vision' if name == 'image' else name}"
+            in manager.entry("modality", name).source
+        )
     assert "<|silence|>" in manager.entry("modality", "text").meta["description"]
     assert manager.problems == []

@@ -1,9 +1,9 @@
 """The action modality: FAST ids out, decoded to robot actions through an explicit pipeline.
 
-Pipeline (way in, for training targets and the dummy fill; way out reversed):
-``normalize`` (per-dimension q01/q99 -> [-1, 1]) -> ``fast`` (DCT + BPE, FAST) -> ``vocab``
-(FAST id f -> expert id ``last_id - f``, ELLSA's placement below the pad id); on the way out
-``binarize_gripper`` (last dimension -> +-1) runs after ``normalize``'s inverse.
+Pipeline, top-down on the way in (training targets, the dummy fill), bottom-up on the way out:
+``binarize_gripper`` (out only: last dimension -> +-1), ``normalize`` (per-dimension q01/q99 ->
+[-1, 1]), ``fast`` (DCT + BPE, FAST), ``vocab`` (FAST id f -> expert id ``last_id - f``, ELLSA's
+placement below the pad id).
 """
 
 from __future__ import annotations
@@ -81,36 +81,44 @@ class ActionModality(Modality):
             out.setdefault(seg.expert, []).append((m.first_id, m.last_id, "FAST"))
         return out
 
-    @property
-    def pipeline(self) -> Pipeline:
-        steps = []
+    def pipeline_for(self, segment: Segment) -> Pipeline:
+        """The steps of ``segment``: encode runs them top-down, decode bottom-up (lenient FAST
+        decoding; ``decode`` below runs the same steps and names every repair)."""
+        tok, T, D = self.tokenizer, segment.budget, self.action_dim
+        steps = [Step("binarize_gripper", None, binarize_gripper, "last dim -> +-1")]
         if self.normalizer is not None:
             n = self.normalizer
             steps.append(Step("normalize", n.normalize, n.unnormalize, "q01/q99 -> [-1, 1]"))
-        tok = self.tokenizer
         steps.append(
             Step(
                 "fast",
-                tok.encode,
-                None,
-                f"scale {getattr(tok, 'scale', '?')}, {tok.vocab_size} ids",
+                lambda x: [int(i) for i in tok.encode(np.asarray(x, dtype=np.float64))],
+                lambda ids: tok.decode([int(i) for i in ids], T, D),
+                f"DCT + BPE, scale {getattr(tok, 'scale', '?')}, {tok.vocab_size} ids",
             )
         )
-        if self.maps:
-            m = next(iter(self.maps.values()))
+        if segment.name in self.maps:
+            m = self.maps[segment.name]
             steps.append(
-                Step("vocab", m.to_expert, m.to_fast, f"expert id = {m.last_id} - FAST id")
+                Step(
+                    "vocab",
+                    lambda f: [int(i) for i in m.to_expert(list(f))],
+                    lambda e: [int(i) for i in m.to_fast(list(e))],
+                    f"expert id = {m.last_id} - FAST id",
+                )
             )
-        steps.append(Step("binarize_gripper", None, binarize_gripper, "last dim -> +-1"))
         return Pipeline(tuple(steps))
 
+    @property
+    def pipeline(self) -> Pipeline:
+        ctx = getattr(self, "ctx", None)
+        return (
+            self.pipeline_for(ctx.segments[0]) if ctx is not None and ctx.segments else Pipeline()
+        )
+
     def encode_chunk(self, segment: Segment, chunk: np.ndarray) -> list[int]:
-        """Raw actions [T, D] -> expert ids (normalise, FAST, vocabulary map)."""
-        x = np.asarray(chunk, dtype=np.float64)
-        if self.normalizer is not None:
-            x = np.asarray(self.normalizer.normalize(x), dtype=np.float64)
-        fast = [int(i) for i in self.tokenizer.encode(x)]
-        return [int(i) for i in self.maps[segment.name].to_expert(fast)]
+        """Raw actions [T, D] -> expert ids: the pipeline's encode (normalise, FAST, vocabulary)."""
+        return list(self.pipeline_for(segment).encode(np.asarray(chunk, dtype=np.float64)))
 
     # ---- output -------------------------------------------------------------------------------
     def fill_ids(self, segment: Segment) -> list[int] | None:

@@ -290,7 +290,7 @@ def default_cache_dir() -> Path:
 
 
 class EspeakSynthesizer:
-    """Text -> mono float32 speech at 16 kHz with espeak-ng; registered as synthesizer `espeak`.
+    """Text -> mono float32 speech at 16 kHz with espeak-ng; registered as voice `espeak`.
 
     `synthesize(text, speaker=None, seed=None)`: the speaker is given, or picked by `seed`
     (`speaker_for_seed`), or the default `Speaker()`. Results are cached on disk

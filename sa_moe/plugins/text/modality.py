@@ -56,11 +56,14 @@ class TextModality(Modality):
 
     def bind(self, ctx: BindContext) -> None:
         super().bind(ctx)
-        assert ctx.token_ids is not None
+        if ctx.token_ids is None:
+            raise ModalityError("text modality: bind() needs the layout's special token ids")
+        ordinary = [i for lo, hi in self._runs for i in range(lo, hi + 1)]
+        self._ordinary = frozenset(ordinary)
         for seg in ctx.segments:
-            specials = set(ctx.token_ids.ids(seg.expert).values())
-            ids = [i for i in range(self.tokenizer.vocab_size) if i not in specials]
-            ids.append(ctx.token_ids.id(seg.expert, tk.SILENCE))
+            # ordinary text ids only: no special token of any kind (the tokenizer's own, e.g.
+            # <|endoftext|>, or another segment's boundary tokens), plus the segment's <|silence|>
+            ids = [*ordinary, ctx.token_ids.id(seg.expert, tk.SILENCE)]
             self._allowed[seg.name] = torch.tensor(sorted(ids))
 
     def id_ranges(self) -> dict[str, list[tuple[int, int, str]]]:
@@ -81,6 +84,13 @@ class TextModality(Modality):
                 ),
             )
         )
+
+    def _token_name(self, i: int) -> str:
+        hf = getattr(self.tokenizer, "hf", None)
+        try:
+            return str(hf.convert_ids_to_tokens(int(i))) if hf is not None else f"id {i}"
+        except Exception:  # noqa: BLE001 - an id outside the tokenizer
+            return f"id {i}"
 
     # ---- prompt -------------------------------------------------------------------------------
     def prompt_ids(self, task: str) -> list[int]:
@@ -113,8 +123,8 @@ class TextModality(Modality):
                     out.problems.append(f"text: repeated {tk.SILENCE}")
                 saw_silence = True
                 continue
-            special = table.token(segment.expert, i)
-            if special is not None:
+            if i not in self._ordinary:
+                special = table.token(segment.expert, i) or self._token_name(i)
                 out.problems.append(f"text: unexpected special token {special} dropped")
                 continue
             if saw_silence:

@@ -5,6 +5,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from sa_moe.errors import SaMoeError
+
+
+class TouchEncoderError(SaMoeError, ValueError):
+    """Force/torque readings or settings the encoder cannot use."""
+
+
 #: statistics per channel and window: mean, standard deviation, peak |x|, change (last - first)
 STATS = 4
 
@@ -48,7 +55,7 @@ class ForceTorqueEncoder(nn.Module):
         """Readings per second of the stream (the env's); recomputes the window."""
         samples = rate_hz * self.block_seconds
         if abs(samples - round(samples)) > 1e-6 or round(samples) % self.embeddings_per_block:
-            raise ValueError(
+            raise TouchEncoderError(
                 f"ForceTorqueEncoder: a {self.block_seconds} s block at {rate_hz} Hz has "
                 f"{samples:g} samples, which {self.embeddings_per_block} windows cannot split "
                 "evenly; choose embeddings_per_block dividing the samples per block"
@@ -60,18 +67,20 @@ class ForceTorqueEncoder(nn.Module):
     def forward(self, readings: torch.Tensor) -> torch.Tensor:
         """readings [B, S, channels] (S a multiple of the window) -> embeddings [B, S / window, out_dim]."""
         if readings.ndim != 3 or readings.shape[-1] != self.channels:
-            raise ValueError(
+            raise TouchEncoderError(
                 f"ForceTorqueEncoder: readings must be [batch, samples, {self.channels}], got "
                 f"{tuple(readings.shape)}"
             )
         b, s, c = readings.shape
         if s == 0 or s % self.window:
-            raise ValueError(
+            raise TouchEncoderError(
                 f"ForceTorqueEncoder: {s} samples is not a positive multiple of the "
                 f"{self.window}-sample window; feed whole blocks of {self.samples_per_block}"
             )
         if not torch.isfinite(readings).all():
-            raise ValueError("ForceTorqueEncoder: readings contain NaN or inf; check the sensor")
+            raise TouchEncoderError(
+                "ForceTorqueEncoder: readings contain NaN or inf; check the sensor"
+            )
         x = (readings / self.scale).reshape(b, s // self.window, self.window, c)
         feats = torch.cat(
             [x.mean(2), x.std(2, unbiased=False), x.abs().amax(2), x[:, :, -1] - x[:, :, 0]], dim=-1

@@ -16,6 +16,7 @@ Everything sa-moe needs to stream it is here, with no change in sa-moe:
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ class TouchModality(Modality):
             raise ModalityError("touch modality: no encoder; set modalities.touch._refs_.encoder")
         self.encoder = encoder
         self.key = key
+        self._warned = False
 
     def bind_env(self, env: Any) -> None:
         rates = env.observation_rates
@@ -61,8 +63,15 @@ class TouchModality(Modality):
         e = self.encoder
         return Pipeline(
             (
-                Step("fit", None, None, f"{e.samples_per_block} readings per block at {e.rate_hz:g} Hz"),
-                Step("scale", None, None, "N / 20, N m / 2"),
+                Step(
+                    "fit",
+                    None,
+                    None,
+                    f"{e.samples_per_block} readings per block at {e.rate_hz:g} Hz",
+                ),
+                Step(
+                    "scale", None, None, f"N / {e.scale[0].item():g}, N m / {e.scale[-1].item():g}"
+                ),
                 Step("windows", None, None, f"{e.embeddings_per_block} x mean/std/peak/change"),
                 Step("mlp", None, None, f"-> {e.out_dim}"),
             )
@@ -79,6 +88,16 @@ class TouchModality(Modality):
                 f"{tuple(x.shape)}"
             )
         n = self.encoder.samples_per_block
+        if x.shape[1] != n and block > 0 and not self._warned:
+            # block 0 has only the reset's reading; later a short block means the episode
+            # stopped mid-block, a long one an env faster than it declared: say so, once
+            warnings.warn(
+                f"touch: block {block} has {x.shape[1]} readings of {self.key!r}, not {n} "
+                f"({self.encoder.rate_hz:g} Hz x {self.encoder.block_seconds:g} s); missing "
+                "ones are zeros, extra ones (the oldest) are dropped",
+                stacklevel=2,
+            )
+            self._warned = True
         fitted = np.zeros((x.shape[0], n, x.shape[2]), dtype=np.float32)
         keep = min(n, x.shape[1])
         if keep:
