@@ -84,7 +84,7 @@ CLI_CASES = [
     (
         ["describe", "experiment=ellsa", "size.vocab.image_offset=3500"],
         "BuildError",
-        "overlap FAST (action) ids",
+        "FAST (action) ids [3071, 4094] overlap image (image) ids [3500, 3755]",
     ),
     (
         ["describe", "experiment=ellsa", "size.vocab.image_offset=5000"],
