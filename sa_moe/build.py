@@ -456,6 +456,8 @@ def _plugin_group(system: System, key: str, kind: str) -> dict[str, Any]:
     nodes = system.cfg.get(key) or {}
     out = getattr(system, key)
     for n in nodes:  # in config order; later nodes may _refs_ earlier ones of the same group
+        if nodes[n] is None:  # `modalities.speech: null`: switched off by the experiment
+            continue
         out[str(n)] = instantiate_plugin(kind, nodes[n], f"{key}.{n}", system)
     return out
 

@@ -264,16 +264,6 @@ class SequenceBuilder:
         self._emit_block(st, events, int(block), stop_at, 0)
         return self._collate([st], [int(block)], apply_history=False)
 
-    def forced_start(self, segment: str) -> tuple[int, int, int]:
-        """``(token_id, route_id, segment_tag)`` of a segment's start token, e.g. the forced
-        ``<|action_start|>`` after the text segment ends."""
-        seg = self.layout.segment(segment)
-        return (
-            self.token_ids.id(seg.expert, seg.start_token),
-            self.layout.expert_index(seg.expert),
-            self.layout.tag(segment),
-        )
-
     # -- one item -----------------------------------------------------------------------------
     def _stream(
         self, tl: EpisodeTimeline, current: int, prefix_of: str | None, item: int

@@ -50,6 +50,8 @@ EXPECTED = {
         "speech",
         "CausalTransformerEncoder",
     ),
+    "speech_alone": (["speech"], 1.0, "speech speech", "speech", "MambaStreamingEncoder"),
+    "action_alone": (["action"], 1.0, "action action action", "action", None),
     "ellsa_calvin": (
         ["speech", "action"],
         1.0,
@@ -69,6 +71,8 @@ LOSS = {
     "ellsa_encoder_swap": 7.948554,
     "ellsa_sta": 7.931343,
     "ellsa_sva": 7.958877,
+    "speech_alone": 7.661169,
+    "action_alone": 8.380470,
 }
 
 
@@ -77,32 +81,32 @@ def test_every_shipped_experiment_has_expectations() -> None:
 
 
 def _two_block_forward(system) -> torch.Tensor:
-    """Audio -> speech modality (fbank, encoder, adapter) -> 2-block sequence -> SA-MoE loss."""
-    layout, speech = system.layout, system.encoders["speech_frontend"]
-    samples = speech.block.block_samples
-    t = torch.arange(2 * samples) / 16000.0
-    audio = 0.3 * torch.sin(2 * torch.pi * (200.0 + 300.0 * t) * t) + 0.01 * torch.randn(t.shape)
-    emb = speech.utterance_embeddings(audio)
-    per_block = layout.segment("speech_in").budget
-    assert emb.shape == (
-        2 * per_block,
-        system.experts[layout.segment("speech_in").expert].hidden_size,
-    )
-    action_expert = layout.segment("action_out").expert
-    start = system.token_ids.id(action_expert, "<|action_start|>")
-    blocks = [
-        BlockEvents(
-            {
-                "speech_in": emb[b * per_block : (b + 1) * per_block].detach(),
-                "text_out": [5, 6, 7],
-                "action_out": [start - 1, start - 2],
-            }
+    """Audio -> speech modality (fbank, encoder, adapter) -> 2-block sequence -> SA-MoE loss,
+    over whichever of speech_in / text_out / action_out the layout has."""
+    layout = system.layout
+    names = {s.name for s in layout.segments}
+    content: dict[str, object] = {}
+    if "speech_in" in names:
+        speech = system.encoders["speech_frontend"]
+        samples = speech.block.block_samples
+        t = torch.arange(2 * samples) / 16000.0
+        audio = 0.3 * torch.sin(2 * torch.pi * (200.0 + 300.0 * t) * t) + 0.01 * torch.randn(
+            t.shape
         )
-        for b in range(2)
-    ]
-    batch = system.sequence_builder().build(
-        EpisodeTimeline(blocks, prompt_ids=[1, 2])
-    )
+        emb = speech.utterance_embeddings(audio)
+        per_block = layout.segment("speech_in").budget
+        assert emb.shape == (
+            2 * per_block,
+            system.experts[layout.segment("speech_in").expert].hidden_size,
+        )
+        content["speech_in"] = [emb[b * per_block : (b + 1) * per_block].detach() for b in range(2)]
+    if "text_out" in names:
+        content["text_out"] = [[5, 6, 7]] * 2
+    if "action_out" in names:
+        start = system.token_ids.id(layout.segment("action_out").expert, "<|action_start|>")
+        content["action_out"] = [[start - 1, start - 2]] * 2
+    blocks = [BlockEvents({k: v[b] for k, v in content.items()}) for b in range(2)]
+    batch = system.sequence_builder().build(EpisodeTimeline(blocks, prompt_ids=[1, 2]))
     out = system.model(**batch.model_inputs())
     return system.model.loss(out, batch.labels)
 
@@ -117,11 +121,14 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
     assert system.layout.block_seconds == seconds
     assert " ".join(s.expert for s in system.layout.segments) == segment_experts
     assert system.layout.prompt.expert == prompt_expert
-    assert type(system.encoders["speech"]).__name__ == encoder
-    speech = system.encoders["speech_frontend"]
-    assert speech.encoder is system.encoders["speech"]
-    assert speech.expert is system.experts[system.layout.segment("speech_in").expert]
-    assert speech.block.block_seconds == seconds
+    if encoder is None:
+        assert "speech" not in system.encoders and "speech" not in system.modalities
+    else:
+        assert type(system.encoders["speech"]).__name__ == encoder
+        speech = system.encoders["speech_frontend"]
+        assert speech.encoder is system.encoders["speech"]
+        assert speech.expert is system.experts[system.layout.segment("speech_in").expert]
+        assert speech.block.block_seconds == seconds
     g = system.model.geometry
     assert (g.num_hidden_layers, g.num_attention_heads, g.num_key_value_heads, g.head_dim) == (
         2,
@@ -140,7 +147,7 @@ def test_experiment_builds_at_tiny_size(experiment: str) -> None:
     session = DuplexSession(system, max_action_tokens=4)
     rng = np.random.default_rng(0)
     obs = {k: rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for k in session.observation_keys}
-    out = session.step(BlockInput(np.zeros(speech.block.block_samples, np.float32), obs))
+    out = session.step(BlockInput(np.zeros(round(16000 * seconds), np.float32), obs))
     assert set(out.items[0].outputs) == {s.name for s in system.layout.output_segments}
 
 

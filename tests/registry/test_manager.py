@@ -252,5 +252,5 @@ def test_first_party_builtins_load_without_problems() -> None:
     pm = PluginManager(autoload_entry_points=False)
     assert pm.problems == []
     loaded = {p.name for p in pm.plugins}
-    assert loaded <= set(BUILTIN_PLUGINS)
+    assert loaded == set(BUILTIN_PLUGINS)  # every built-in module loads; none is skipped
     assert all(p.package == "sa-moe" for p in pm.plugins)

@@ -310,8 +310,6 @@ def test_block_rows_equal_the_full_streams_columns():
         stop = full.spans[(0, k, "action_out")][1]
         assert torch.equal(whole.input_ids, full.input_ids[:, first[0] : stop])
         assert torch.equal(whole.labels, full.labels[:, first[0] : stop])
-    boa, route, tag = b.forced_start("action_out")
-    assert (boa, route, tag) == (table.id("action", "<|action_start|>"), 1, lay.tag("action_out"))
 
 
 def test_speech_only_question_image_stays_in_context():
