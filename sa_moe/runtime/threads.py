@@ -4,8 +4,8 @@ A block of the tiny and small models is dozens of small kernels (one decode step
 [B, 1] forward): intra-op parallelism gains little and a second thread stalls whenever another
 process (the simulator, the cameras, anything on a robot's computer) holds a core. Measured with
 ``benchmarks/duplex_session.py`` on 2 cores (30 blocks, tiny ellsa): real-time factor p90 at 1 /
-2 threads is 0.10 / 0.10 on a quiet machine and 0.10 / 0.55 beside one busy process (see the
-README's benchmark table for the latest numbers). So ``auto`` takes 1 thread on hosts with up to
+2 threads was 0.098 / 0.141 on a quiet machine and 0.116 / 0.539 beside one busy process
+(December 2026; the README's benchmark table has the latest numbers). So ``auto`` takes 1 thread on hosts with up to
 4 cores and half the cores (at most 8) above that.
 """
 
