@@ -38,6 +38,10 @@ class SAMoEOutput:
     shape: tuple[int, int] = field(default=(0, 0))
 
 
+class ModelInputError(SaMoeError, ValueError):
+    """Inputs to ``SAMoE.forward`` that do not fit together (names the tensor and the fix)."""
+
+
 class SAMoE(nn.Module):
     """Experts of one attention geometry joined by a shared attention at every layer.
 
@@ -91,6 +95,47 @@ class SAMoE(nn.Module):
         )
 
     # ---- forward ------------------------------------------------------------------------------
+    def _check_inputs(self, ids, positions, mask, labels, cache, update_cache) -> None:
+        """Refuse inputs that would run and be wrong (before any compute)."""
+        bsz, seq = ids.shape
+        if seq == 0:
+            raise ModelInputError(
+                "SAMoE.forward: an empty sequence (T = 0); give at least one token per item"
+            )
+        for name, t in (("position_ids", positions), ("attention_mask", mask), ("labels", labels)):
+            if t is not None and tuple(t.shape) != (bsz, seq):
+                raise ModelInputError(
+                    f"SAMoE.forward: {name} has shape {tuple(t.shape)}, input_ids {(bsz, seq)}; "
+                    f"give one {name[:-1] if name.endswith('s') else name} per token"
+                )
+        valid = None if mask is None else mask.bool()
+        if labels is not None and valid is not None and bool(((labels != -100) & ~valid).any()):
+            raise ModelInputError(
+                "SAMoE.forward: labels on padding positions (attention_mask 0); set them to -100"
+            )
+        if cache is None:
+            return
+        if cache.batch_size != bsz:
+            raise ModelInputError(
+                f"SAMoE.forward: the cache holds {cache.batch_size} item(s), the inputs {bsz}; "
+                "start a cache of this batch size (model.new_cache(B))"
+            )
+        if cache.num_layers != self.geometry.num_hidden_layers:
+            raise ModelInputError(
+                f"SAMoE.forward: the cache has {cache.num_layers} layers, the model "
+                f"{self.geometry.num_hidden_layers}; it belongs to another model (model.new_cache)"
+            )
+        if positions is not None and update_cache and not cache.read_only:
+            live = torch.ones_like(ids, dtype=torch.bool) if valid is None else valid
+            back = live & (positions < cache.next_position[:, None])
+            if bool(back.any()):
+                b = int(back.nonzero()[0, 0])
+                raise ModelInputError(
+                    f"SAMoE.forward: item {b} gets position {int(positions[back][0])} but the cache "
+                    f"already holds positions up to {int(cache.next_position[b]) - 1}; positions only "
+                    "grow (crop or evict the cache, or start a new one, to go back)"
+                )
+
     def forward(
         self,
         input_ids: torch.Tensor,
@@ -134,6 +179,7 @@ class SAMoE(nn.Module):
             )
         bsz, seq = input_ids.shape
         dev = input_ids.device
+        self._check_inputs(input_ids, position_ids, attention_mask, labels, cache, update_cache)
         if position_ids is None:
             position_ids = torch.arange(seq, device=dev).expand(bsz, seq)
             if cache is not None:

@@ -146,23 +146,27 @@ def run_episode(
             outputs.append(out)
             item = out.items[0]
             steps = 0
-            success = False
+            success = terminated = truncated = False
             actions = item.actions
             if actions is None:  # hold: no motion, the gripper as it was (7-D delta convention)
                 actions = np.zeros((hold_steps, env.action_dim))
                 actions[:, -1] = gripper
-            for a in actions:
-                gripper = float(a[-1])
-                for _ in range(steps_per_action):
-                    obs, _, terminated, truncated, info = env.step(a)
-                    for key in collected:
-                        collected[key].append(np.asarray(obs[key]))
-                    steps += 1
-                    success = success or bool(info.get("success"))
-                    if terminated or truncated:
+            env_error = None
+            try:
+                for a in actions:
+                    gripper = float(a[-1])
+                    for _ in range(steps_per_action):
+                        obs, _, terminated, truncated, info = env.step(a)
+                        for key in collected:
+                            collected[key].append(np.asarray(obs[key]))
+                        steps += 1
+                        success = success or bool(info.get("success"))
+                        if terminated or truncated:
+                            break
+                    if success or terminated or truncated:
                         break
-                if success or terminated or truncated:
-                    break
+            except Exception as exc:  # noqa: BLE001 - a simulator fault ends this episode, recorded
+                env_error = f"env error at step {rec.env_steps + steps}: {type(exc).__name__}: {exc}"
             rec.env_steps += steps
             if front is not None and front in obs:
                 frames_out.append(np.asarray(obs[front]))
@@ -179,7 +183,7 @@ def run_episode(
                     cancelled=item.cancelled,
                     env_steps=steps,
                     success=success,
-                    problems=item.problems,
+                    problems=item.problems + ([env_error] if env_error else []),
                     latency_ms={s: v * 1e3 for s, v in out.timings.items()},
                     realtime_factor=out.realtime_factor,
                 )
@@ -191,6 +195,9 @@ def run_episode(
                 bar[0].update(
                     bar[1], advance=1, description=f"block {k} rtf {out.realtime_factor:.2f}"
                 )
+            if env_error is not None:
+                rec.ended_by = "env_error"
+                break
             if success:
                 rec.success, rec.ended_by = True, "success"
                 break

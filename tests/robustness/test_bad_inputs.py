@@ -6,6 +6,8 @@ the key words of its message. (The reliability issue grows this suite to the who
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -208,3 +210,66 @@ def test_session_bad_block_is_refused_by_name(session, what, make, words):
         session.step(BlockInput(audio, obs))
     assert words in str(info.value)
     assert session.block == 0  # nothing was consumed
+
+
+def _model_cases():
+    import torch
+
+    ids = torch.zeros(1, 4, dtype=torch.long)
+    route = torch.zeros(1, 4, dtype=torch.long)
+    return [
+        (
+            "an empty sequence",
+            dict(input_ids=ids[:, :0], expert_ids=route[:, :0]),
+            "an empty sequence (T = 0)",
+        ),
+        (
+            "position_ids of the wrong length",
+            dict(input_ids=ids, expert_ids=route, position_ids=torch.arange(3)[None]),
+            "position_ids has shape (1, 3), input_ids (1, 4)",
+        ),
+        (
+            "labels on padding",
+            dict(
+                input_ids=ids,
+                expert_ids=route,
+                attention_mask=torch.tensor([[1, 1, 0, 0]]),
+                labels=torch.ones(1, 4, dtype=torch.long),
+            ),
+            "labels on padding positions",
+        ),
+        (
+            "a cache of another batch size",
+            dict(input_ids=ids, expert_ids=route, cache="B2"),
+            "the cache holds 2 item(s), the inputs 1",
+        ),
+        (
+            "positions fed backwards into a cache",
+            dict(input_ids=ids, expert_ids=route, position_ids=torch.arange(4)[None], cache="used"),
+            "positions only grow",
+        ),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("what", "kwargs", "words"), _model_cases(), ids=[c[0] for c in _model_cases()]
+)
+def test_model_inputs_that_would_be_wrong_are_refused(session, what, kwargs, words):
+    import torch
+
+    from sa_moe.model.model import ModelInputError
+
+    model = session.system.model
+    kwargs = dict(kwargs)
+    if kwargs.get("cache") == "B2":
+        kwargs["cache"] = model.new_cache(2)
+    elif kwargs.get("cache") == "used":
+        cache = model.new_cache(1)
+        model(
+            input_ids=torch.zeros(1, 6, dtype=torch.long),
+            expert_ids=torch.zeros(1, 6, dtype=torch.long),
+            cache=cache,
+        )
+        kwargs["cache"] = cache
+    with pytest.raises(ModelInputError, match=re.escape(words)):
+        model(**kwargs)

@@ -86,3 +86,24 @@ def test_action_cancelled_holds_the_arm_in_the_simulator(fast_tok, synth):
     start = positions[0]
     for p in positions[1:]:
         np.testing.assert_allclose(p, start, atol=2e-3)  # the arm did not move
+
+
+def test_a_simulator_fault_mid_episode_ends_it_cleanly_keeping_the_record(fast_tok, synth):
+    class Faulty(TabletopEnv):
+        def step(self, action):
+            if self.steps == 25:
+                raise RuntimeError("physics diverged")
+            return super().step(action)
+
+    session = DuplexSession(make_system(fast_tok), max_action_tokens=10)
+    env = Faulty("spatial", 0, image_size=64)
+    try:
+        rec, frames = run_episode(
+            session, env, [Utterance(0.2, env.instruction, "instruction")], synthesize=synth,
+            seconds=5, steps_per_action=2, progress=False,
+        )  # fmt: skip
+    finally:
+        env.close()
+    assert rec.ended_by == "env_error" and len(rec.blocks) == 2  # block 1 hit step 25
+    assert rec.blocks[-1].problems[-1] == "env error at step 25: RuntimeError: physics diverged"
+    assert rec.env_steps == 25 and rec.latency["realtime_factor_p90"] > 0
