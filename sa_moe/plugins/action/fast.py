@@ -20,6 +20,7 @@ Differences from the released processor, on purpose:
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,10 @@ FORMAT = "sa_moe.fast/1"
 
 class FastTokenizerError(SaMoeError, ValueError):
     """Bad input to the FAST tokenizer (shape, NaN, coefficient outside the fitted range...)."""
+
+
+class FastRepairWarning(UserWarning):
+    """A relaxed FAST decode repaired malformed ids (the message names the repair)."""
 
 
 class FastDecodeError(FastTokenizerError):
@@ -285,16 +290,24 @@ class FastActionTokenizer:
         action_dim: int | None = None,
         *,
         strict: bool = False,
+        report: bool = True,
     ) -> np.ndarray:
         """FAST ids -> normalised actions [T, D] in clip_range (relaxed by default, as released).
 
         With strict=True a malformed sequence raises FastDecodeError instead of being repaired.
+        A relaxed decode that had to repair the ids (dropped, clipped, padded or truncated) says
+        so with a ``FastRepairWarning`` naming the repair (``report=False``: the caller names it
+        itself, e.g. from ``try_decode``); nothing is repaired silently.
         """
         res = self.try_decode(ids, time_horizon, action_dim, strict=strict)
         if res.actions is None:
             raise FastDecodeError(
                 f"FastActionTokenizer.decode: rejected ids: {res.reason}; constrain generation "
                 "to the FAST id range, or decode with strict=False to pad/truncate"
+            )
+        if res.reason and report:
+            warnings.warn(
+                f"FAST decode repaired the ids: {res.reason}", FastRepairWarning, stacklevel=2
             )
         return res.actions
 

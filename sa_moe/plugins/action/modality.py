@@ -93,7 +93,7 @@ class ActionModality(Modality):
             Step(
                 "fast",
                 lambda x: [int(i) for i in tok.encode(np.asarray(x, dtype=np.float64))],
-                lambda ids: tok.decode([int(i) for i in ids], T, D),
+                lambda ids: tok.decode([int(i) for i in ids], T, D, report=False),
                 f"DCT + BPE, scale {getattr(tok, 'scale', '?')}, {tok.vocab_size} ids",
             )
         )
@@ -158,7 +158,7 @@ class ActionModality(Modality):
             actions = res.actions
             if actions is None:
                 out.problems.append(f"action: malformed FAST ids ({res.reason}); decoded leniently")
-                actions = self.tokenizer.decode(fast, T, self.action_dim)
+                actions = self.tokenizer.decode(fast, T, self.action_dim, report=False)
         except Exception as exc:  # noqa: BLE001 - a bad chunk must not end the session
             out.problems.append(f"action: decode failed: {type(exc).__name__}: {exc}")
             return out

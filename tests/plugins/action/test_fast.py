@@ -15,6 +15,7 @@ from sa_moe.plugins.action import (
     QuantileNormalizer,
     action_chunks,
 )
+from sa_moe.plugins.action.fast import FastRepairWarning
 
 T, D, SCALE = 10, 7, 10
 
@@ -106,10 +107,14 @@ def test_strict_rejects_and_relaxed_repairs(tok):
     # ids outside the vocabulary
     res = tok.try_decode([*ids, tok.vocab_size], T, D, strict=True)
     assert not res.ok and str(tok.vocab_size) in res.reason
-    relaxed = tok.decode([*ids, tok.vocab_size, -1], T, D)
+    with pytest.warns(FastRepairWarning, match=r"dropped 2 id\(s\) outside \[0, "):
+        relaxed = tok.decode([*ids, tok.vocab_size, -1], T, D)
     np.testing.assert_array_equal(relaxed, tok.decode(ids, T, D))
-    # too many coefficients: truncated to the first T*D
-    assert tok.decode(ids + ids, T, D).shape == (T, D)
+    # too many coefficients: truncated to the first T*D, and said
+    with pytest.warns(FastRepairWarning, match="truncated"):
+        assert tok.decode(ids + ids, T, D).shape == (T, D)
+    with pytest.warns(FastRepairWarning, match="zero-padded 0 coefficients"):
+        assert not tok.decode([], T, D).any()  # empty ids: a zero chunk, never silently
     assert tok.try_decode([], T, D, strict=False).actions.tolist() == np.zeros((T, D)).tolist()
 
 

@@ -1,0 +1,91 @@
+"""Soak: a long duplex session (600 blocks = 10 minutes of stream) on the tiny `ellsa`.
+
+Feeds noise-like speech in bursts and random 64 px frames block after block (no simulator, so only
+the session is measured) and reports, for the incremental backend, the median block time around
+block 60 and around the last block, their ratio (target <= 1.2: flat), the cache rows and the
+process's resident memory growth; then, for the re-prefill backend over fewer blocks, how its
+block time grows with its context (a least-squares line of ms against context rows, its R^2:
+linear means near 1) and its memory.
+
+    python benchmarks/soak.py [--blocks 600] [--reprefill-blocks 120] [--threads auto]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from sa_moe.builders import ellsa
+from sa_moe.runtime import BlockInput, DuplexSession
+from sa_moe.runtime.threads import use_streaming_threads
+
+
+def rss_mb() -> float:
+    """Current resident memory of this process [MB] (Linux /proc)."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
+def blocks(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    keys = ("agentview_image", "robot0_eye_in_hand_image")
+    for k in range(n):
+        amp = 0.1 if (k // 5) % 3 == 0 else 0.0  # speech in 5 of every 15 blocks
+        audio = (rng.standard_normal(16000) * amp).astype(np.float32)
+        yield BlockInput(audio, {c: rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for c in keys})
+
+
+def run(session: DuplexSession, n: int) -> tuple[list[float], list[int], float]:
+    times, rows = [], []
+    session.reset(1)
+    start = rss_mb()
+    for inp in blocks(n):
+        t0 = time.perf_counter()
+        session.step(inp)
+        times.append((time.perf_counter() - t0) * 1e3)
+        rows.append(len(session.cache))
+    return times, rows, rss_mb() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--blocks", type=int, default=600)
+    ap.add_argument("--reprefill-blocks", type=int, default=120)
+    ap.add_argument("--threads", default="auto")
+    args = ap.parse_args()
+    threads = use_streaming_threads(args.threads)
+    system = ellsa()
+    with torch.no_grad():
+        inc = DuplexSession(system, max_action_tokens=16)
+        run(inc, 5)  # warm-up
+        t, rows, grow = run(inc, args.blocks)
+        n = len(t)
+        early = statistics.median(t[49:60])
+        late = statistics.median(t[n - 10 :])
+        print(
+            f"incremental  {n} blocks, {threads} thread(s): median ms at blocks 50-60 {early:.1f}, "
+            f"at {n - 9}-{n} {late:.1f}; cache rows {rows[59]} -> {rows[-1]}; rss +{grow:.0f} MB"
+        )
+        ref = DuplexSession(system, backend="reprefill", max_action_tokens=16)
+        rt, rrows, rgrow = run(ref, args.reprefill_blocks)
+        x, y = np.asarray(rrows[10:], float), np.asarray(rt[10:], float)
+        slope, icpt = np.polyfit(x, y, 1)
+        r2 = 1 - ((y - (slope * x + icpt)) ** 2).sum() / ((y - y.mean()) ** 2).sum()
+        print(
+            f"reprefill    {len(rt)} blocks: ms at block 20 {statistics.median(rt[15:25]):.1f}, at "
+            f"block {len(rt)} {statistics.median(rt[-10:]):.1f}; context rows {rrows[-1]}; "
+            f"{slope * 1000:.1f} ms per 1000 context rows (R^2 {r2:.3f}); rss +{rgrow:.0f} MB"
+        )
+    print(f"incremental_rss_growth_mb: {grow:.0f}")
+    print(f"reprefill_cost_linear_r2: {r2:.3f}")
+    print(f"incremental_block{n}_over_block60: {late / early:.2f}")
+
+
+if __name__ == "__main__":
+    main()
