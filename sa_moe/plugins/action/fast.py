@@ -305,9 +305,14 @@ class FastActionTokenizer:
                 f"FastActionTokenizer.decode: rejected ids: {res.reason}; constrain generation "
                 "to the FAST id range, or decode with strict=False to pad/truncate"
             )
-        if res.reason and report:
+        # clipping the decoded values into clip_range is the documented output range, not a repair
+        notes = (res.reason or "").split("; ")
+        repairs = [r for r in notes if r and not r.startswith("actions clipped")]
+        if repairs and report:
             warnings.warn(
-                f"FAST decode repaired the ids: {res.reason}", FastRepairWarning, stacklevel=2
+                f"FAST decode repaired the ids: {'; '.join(repairs)}",
+                FastRepairWarning,
+                stacklevel=2,
             )
         return res.actions
 
