@@ -273,3 +273,13 @@ def test_model_inputs_that_would_be_wrong_are_refused(session, what, kwargs, wor
         kwargs["cache"] = cache
     with pytest.raises(ModelInputError, match=re.escape(words)):
         model(**kwargs)
+
+
+def test_stereo_audio_to_the_speech_front_end_is_named_not_read_as_16000_utterances(session):
+    from sa_moe.plugins.speech.audio import AudioError
+
+    frontend = session.system.encoders["speech_frontend"]
+    with pytest.raises(
+        AudioError, match=r"reads as 16000 utterances of 2 samples; a \[samples, channels\]"
+    ):
+        frontend.utterance_embeddings(np.zeros((16000, 2), np.float32))

@@ -278,6 +278,13 @@ class SpeechFrontEnd(nn.Module):
         x = x[None] if squeeze else x
         if x.ndim != 2:
             raise AudioError(f"audio must be [samples] or [B, samples], got shape {tuple(x.shape)}")
+        if not squeeze and x.shape[1] < self.block.sample_rate // 100 < x.shape[0]:
+            # many rows of under 10 ms: a [samples, channels] recording, not a batch
+            raise AudioError(
+                f"audio of shape {tuple(x.shape)} reads as {x.shape[0]} utterances of "
+                f"{x.shape[1]} samples; a [samples, channels] recording must be mixed down to "
+                "mono [samples] first (e.g. audio.mean(axis=1))"
+            )
         if check:
             for i, row in enumerate(x):
                 check_audio(row, self.block.sample_rate, name=f"utterance {i}")
