@@ -114,9 +114,8 @@ class System:
 
         if not isinstance(experts, Mapping):
             experts = {e.name: e for e in experts}
-        if not isinstance(modalities, Mapping):
-            modalities = {m.spec.name: m for m in modalities}
-        mods = {m.spec.name: m for m in modalities.values()}
+        given = modalities.values() if isinstance(modalities, Mapping) else modalities
+        mods = {m.spec.name: m for m in given}
         system = cls(
             cfg=cfg,
             experts=dict(experts),
@@ -493,9 +492,7 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
                         f"{spec!r}; a layout segment names one modality: keep one of the two"
                     )
                 by_spec[spec] = n
-            system.modalities = {
-                by_spec_name: system.modalities[n] for by_spec_name, n in by_spec.items()
-            }
+            system.modalities = {spec: system.modalities[n] for spec, n in by_spec.items()}
         env = None
         if "env" in wanted and cfg.get("env") is not None:
             env = instantiate_plugin("env", cfg.env, "env", system)

@@ -135,7 +135,6 @@ class ReprefillBackend:
             block_ids=batch.block_ids.clamp(min=-1),
             segment_ids=batch.segment_ids,
         )
-        state.cache.next_position[:] = int(batch.position_ids[0, -1]) + 1
         return rows_of(out, s.first_route, [batch.length - 1], "logits")
 
     def end_block(self, state: StreamState) -> None:

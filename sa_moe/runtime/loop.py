@@ -166,7 +166,9 @@ def run_episode(
                     if success or terminated or truncated:
                         break
             except Exception as exc:  # noqa: BLE001 - a simulator fault ends this episode, recorded
-                env_error = f"env error at step {rec.env_steps + steps}: {type(exc).__name__}: {exc}"
+                env_error = (
+                    f"env error at step {rec.env_steps + steps}: {type(exc).__name__}: {exc}"
+                )
             rec.env_steps += steps
             if front is not None and front in obs:
                 frames_out.append(np.asarray(obs[front]))

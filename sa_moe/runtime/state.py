@@ -58,12 +58,6 @@ class StreamState:
         rows, self.forced = self.forced, [[] for _ in range(self.batch)]
         return rows
 
-    def reset_behaviour(self, mask: list[bool] | None = None) -> None:
-        """Forget the barge-in state of the items in ``mask`` (all by default)."""
-        for i in range(self.batch):
-            if mask is None or mask[i]:
-                self.behaviour[i] = BargeIn()
-
     def fork(self) -> StreamState:
         """An independent copy (cache cloned): explore a continuation without touching this one."""
         other = copy.copy(self)

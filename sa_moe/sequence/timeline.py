@@ -60,17 +60,6 @@ class BlockEvents:
             clean[name] = value
         self.content = clean
 
-    def count(self, segment: str) -> int:
-        """Items of ``segment``'s content (embedding rows, ids; 0 when absent)."""
-        value = self.content.get(segment)
-        if value is None:
-            return 0
-        if isinstance(value, torch.Tensor):
-            return int(value.shape[0])
-        if isinstance(value, int):
-            return value
-        return len(value)
-
 
 @dataclass
 class EpisodeTimeline:
