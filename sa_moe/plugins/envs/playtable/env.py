@@ -55,6 +55,7 @@ class PlayTableEnv(CalvinConventions):
 
     name = ENV
     action_dim = 7
+    gripper_open = 1.0  # CALVIN: +1 opens, -1 closes (LIBERO is the other way round)
     control_hz = S.CONTROL_HZ
 
     def __init__(

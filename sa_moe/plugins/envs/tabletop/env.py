@@ -112,6 +112,7 @@ class TabletopEnv:
     metadata = {"render_fps": CONTROL_HZ}
     name = "tabletop"
     action_dim = 7
+    gripper_open = -1.0  # LIBERO: -1 opens, +1 closes
     control_hz = CONTROL_HZ
     num_init_states = NUM_INIT_STATES
 
