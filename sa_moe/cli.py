@@ -5,6 +5,8 @@
     sa-moe describe -m experiment=ellsa,ellsa_sva  Hydra multirun (any launcher, e.g. submitit)
     sa-moe config experiment=ellsa_sva             print the composed config (YAML)
     sa-moe run experiment=ellsa env=tabletop       a duplex session against a simulator
+    sa-moe data generate task=asr episodes=50 out=DIR   task episodes as a LeRobot v3.0 dataset
+    sa-moe data describe DIR | sa-moe data import PATH out=DIR
 
 Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
 ``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry. An sa-moe error
@@ -222,11 +224,40 @@ def run(cfg: DictConfig) -> None:
     run_command(cfg, _console())
 
 
+def data(cfg: DictConfig) -> None:
+    """``sa-moe data generate|describe|import``: episode datasets."""
+    from sa_moe.commands.data import DATA_COMMANDS
+
+    DATA_COMMANDS[str(cfg.data.command)](cfg, _console())
+
+
 COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "describe": describe,
     "config": show_config,
     "run": run,
+    "data": data,
 }
+DATA_SUBCOMMANDS = ("generate", "describe", "import")
+
+
+def data_argv(rest: Sequence[str]) -> list[str] | str:
+    """``data SUB [PATH] overrides`` -> Hydra overrides (or the usage error as a string)."""
+    if not rest or rest[0] not in DATA_SUBCOMMANDS:
+        from sa_moe.registry.errors import did_you_mean
+
+        got = rest[0] if rest else ""
+        return (
+            f"sa-moe data: give a subcommand, one of {', '.join(DATA_SUBCOMMANDS)}"
+            + (f" ({did_you_mean(got, DATA_SUBCOMMANDS)})" if got else "")
+        )
+    out = [f"data.command={rest[0]}"]
+    paths = [a for a in rest[1:] if "=" not in a and not a.startswith("-")]
+    if len(paths) > 1:
+        return f"sa-moe data {rest[0]}: one PATH at most, got {paths}"
+    for p in paths:
+        out.append(f"data.path='{os.path.abspath(p)}'")
+    out += [a for a in rest[1:] if a not in paths]
+    return out
 
 # Hydra settings for commands that only print: no output dirs or log files for a single run.
 _QUIET = [
@@ -293,6 +324,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except SaMoeError as exc:
             print(f"sa-moe plugins: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
+    if name == "data":
+        parsed = data_argv(rest)
+        if isinstance(parsed, str):
+            print(parsed, file=sys.stderr)
+            return 2
+        return run_hydra_command(name, parsed)
     if name in COMMANDS:
         return run_hydra_command(name, rest)
     from sa_moe.registry.errors import did_you_mean

@@ -52,6 +52,25 @@ voice:
   _plugin_: espeak
 speech_output: null
 out: null                # where a command writes (run: default runs/run/<experiment>-<time>)
+task: null               # a training/evaluation task (asr, spoken_qa, ...): data.tasks={<task>: 1.0}
+split: null              # train | validation | test | unseen (default data.split)
+episodes: null           # episodes to generate (default data.episodes)
+
+# sa-moe data generate | describe | import (see sa_moe/commands/data.py)
+data:
+  command: null          # set by the CLI: generate | describe | import
+  path: null             # the dataset a command reads (the positional PATH)
+  tasks: {}              # task -> mixture weight: data.tasks={asr: 1.0, spoken_qa: 2.0}
+  params: {}             # task -> its parameters: data.params={context_vqa: {suites: [long]}}
+  split: train
+  episodes: 100
+  seed_offset: 0         # episode i of a split has seed split_start + seed_offset + i
+  workers: auto          # generation processes (auto: one per core)
+  image_size: 64         # camera side [px] of generated episodes
+  progress: true
+  json: false            # describe: also print the summary as JSON
+  key_map: auto          # import: auto | libero_lerobot | libero_openpi
+  out_of_range: refuse   # import: actions outside the FAST tokenizer's range: refuse | report
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:

@@ -130,7 +130,8 @@ def run_episode(
         env=env.name, task=env.task_name, instruction=instruction, script=list(script)
     )
     frames_out: list[np.ndarray] = []
-    gripper = -1.0
+    # a hold keeps the gripper as the reset left it (CALVIN opens with +1, LIBERO with -1)
+    gripper = float(getattr(env, "gripper_command", getattr(env, "gripper_open", -1.0)))
     outputs = []
     bar = _progress(progress, n_blocks)
     session.reset(1)

@@ -136,6 +136,8 @@ def _with_env(sc: Scenario, voice: Any, env: Any, lines: list[Line]) -> Recorded
     open_grip = float(getattr(env, "gripper_open", -1.0))
     reset_opts = dict(sc.env.get("_reset", {}) if sc.env else {})
     obs, _ = env.reset(seed=sc.seed, options=reset_opts or None)
+    # hold as the reset left the gripper (a start state may have a block in the hand)
+    open_grip = float(getattr(env, "gripper_command", open_grip))
     cams = dict(env.camera_keys)
     demo = env.scripted_demonstrator(action_repeat=1) if sc.act != "none" else None
     chain = [dict(c) for c in sc.chain]

@@ -112,6 +112,12 @@ class PlayTableEnv(CalvinConventions):
             raise EnvError(f"{ENV}: no task set; pass task=... or call set_task(name)")
         return TASKS[self.task].instruction
 
+    @property
+    def gripper_command(self) -> float:
+        """The gripper action that keeps the gripper as it is now (+1 open, -1 closed): a start
+        state may have a block in the hand."""
+        return float(self._grip)
+
     # ------------------------------------------------------------------ reset / step
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
