@@ -219,7 +219,7 @@ def generate(
         if bar is not None:
             bar[0].stop()
     manifest = manifest_for(plan, extra=manifest_extra)
-    lerobot.finalize(root, manifest=manifest)
+    lerobot.finalize(root, manifest=manifest, num_episodes=len(plan.order))
     return root
 
 
