@@ -60,8 +60,8 @@ episodes: null           # episodes to generate (default data.episodes)
 data:
   command: null          # set by the CLI: generate | describe | import
   path: null             # the dataset a command reads (the positional PATH)
-  tasks: {}              # task -> mixture weight: data.tasks={asr: 1.0, spoken_qa: 2.0}
-  params: {}             # task -> its parameters: data.params={context_vqa: {suites: [long]}}
+  tasks: null            # task -> mixture weight: data.tasks={asr: 1.0, spoken_qa: 2.0}
+  params: null           # task -> its parameters: data.params={context_vqa: {suites: [long]}}
   split: train
   episodes: 100
   seed_offset: 0         # episode i of a split has seed split_start + seed_offset + i
