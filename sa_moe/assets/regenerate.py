@@ -1,8 +1,11 @@
-"""Regenerate the shipped default image and action tokenizers (seeded, deterministic on CPU).
+"""Regenerate the shipped default tokenizers and QA table (seeded, deterministic on CPU).
 
-``python -m sa_moe.assets.regenerate --what vqvae|fast|text|all`` writes
+``python -m sa_moe.assets.regenerate --what qa|vqvae|fast|text|all`` writes
 
-- ``sa_moe/assets/tokenizer/``: the byte-level BPE text tokenizer trained on ``sa_moe/assets/corpus``;
+- ``sa_moe/assets/corpus/qa.tsv``: the spoken-QA table of ``sa_moe.tasks.qa_corpus`` (``all``
+  writes it before the text tokenizer, which is trained on it);
+- ``sa_moe/assets/tokenizer/``: the byte-level BPE text tokenizer trained on ``sa_moe/assets/corpus``
+  (the installed corpus, also under ``--out``);
 - ``sa_moe/assets/vqvae_tabletop64/``: our ``VQImageTokenizer`` (codebook 256, 32 channels, 64 px ->
   8x8 = 64 ids per image) trained on frames of both ``TabletopEnv`` cameras (``agentview`` and
   ``robot0_eye_in_hand``) of scripted episodes; evaluated on held-out initial states against the
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sa_moe.assets import FAST, TEXT_TOKENIZER, VQVAE, assets_root
+from sa_moe.assets import CORPUS, FAST, TEXT_TOKENIZER, VQVAE, assets_root
 
 VQVAE_DIRNAME = VQVAE
 FAST_DIRNAME = FAST
@@ -312,17 +315,23 @@ control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """CLI: regenerate the shipped default tokenizers."""
+    """CLI: regenerate the shipped default tokenizers and the QA table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--what", choices=("text", "vqvae", "fast", "all"), default="all")
+    p.add_argument("--what", choices=("qa", "text", "vqvae", "fast", "all"), default="all")
     p.add_argument(
         "--out",
         default=None,
-        help="parent folder to write into instead of sa_moe/assets (gets tokenizer/, "
-        "vqvae_tabletop64/ and fast_tabletop/)",
+        help="parent folder to write into instead of sa_moe/assets (gets corpus/qa.tsv, "
+        "tokenizer/, vqvae_tabletop64/ and fast_tabletop/; the text tokenizer is still trained on "
+        "the installed corpus)",
     )
     a = p.parse_args(argv)
     root = Path(a.out) if a.out else data_dir()
+    if a.what in ("qa", "all"):
+        from sa_moe.tasks.qa_corpus import write_tsv
+
+        (root / CORPUS).mkdir(parents=True, exist_ok=True)
+        print(f"wrote {write_tsv(root / CORPUS / 'qa.tsv')}")
     if a.what in ("text", "all"):
         from sa_moe.plugins.text.tokenizer import train_default_text_tokenizer
 

@@ -73,7 +73,10 @@ def test_block_outputs_and_latency(system):
         assert set(np.unique(it.actions[:, -1])) <= {-1.0, 1.0}
         silence = special(system, "text_out", "<|silence|>")
         n_words = next((n for n, x in enumerate(text.ids) if x == silence), len(text.ids))
-        assert it.hidden.shape == (n_words, 64)
+        if n_words:
+            assert it.hidden.shape == (n_words, 64)
+        else:  # a silent block has no word positions, so no states
+            assert it.silence and it.hidden is None
         assert set(o.timings) == {"encode", "prefill", "decode", "evict"}
     rep = LatencyReport.from_outputs(outs)
     assert 0 < rep.p50 <= rep.p90

@@ -4,7 +4,8 @@ Instructions, spoken QA, barge-in commands, defective instructions with their re
 questions and system prompts.
 
 ``.txt`` files hold one utterance per line; ``.tsv`` files have a header line and tab-separated
-columns (every column is text except ``kind`` and ``scene``).
+columns. Every column is text except ``id``, ``kind``, ``scene`` and ``split``; list columns hold
+several texts: VQA ``options`` joined by `` / ``, QA ``accepted`` answer forms by `` | ``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,9 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-_NON_TEXT_COLUMNS = {"kind", "scene"}
+_NON_TEXT_COLUMNS = {"id", "kind", "scene", "split"}
+#: columns that hold several texts, and what joins them
+_LIST_SEPARATORS = {"options": " / ", "accepted": " | "}
 
 
 def corpus_dir() -> Path:
@@ -61,6 +64,7 @@ def corpus_texts() -> list[str]:
                 for key, value in row.items():
                     if key in _NON_TEXT_COLUMNS or not value:
                         continue
-                    # VQA options are "A. / B. / C."
-                    texts.extend(v.strip() for v in value.split(" / ") if v.strip())
+                    sep = _LIST_SEPARATORS.get(key)
+                    parts = value.split(sep) if sep else [value]
+                    texts.extend(v.strip() for v in parts if v.strip())
     return texts

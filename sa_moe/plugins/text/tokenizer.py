@@ -22,7 +22,10 @@ PAD_TOKEN = "<|pad|>"
 # The time-block layout's boundary and control tokens (``<|text_end|>``, ``<|silence|>``, ...;
 # the paper's ``<eot>``, ``<silence>``, ...), in the layout's order.
 LAYOUT_TOKENS: tuple[str, ...] = tuple(ALL_SPECIAL_TOKENS)
-DEFAULT_VOCAB_SIZE = 2048
+# The id budget the experiments' vocab layouts are drawn for: text ids [0, 1173), then the
+# layout's added tokens, image ids from 1216 (dense) / 1280 (action_alone). The corpus grew past
+# it (the QA table), so the BPE is capped here rather than by running out of pairs.
+DEFAULT_VOCAB_SIZE = 1173
 
 
 class TextTokenizerError(SaMoeError, ValueError):
