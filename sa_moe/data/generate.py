@@ -49,7 +49,9 @@ class Plan:
         slots = []
         for name, n in self.counts.items():
             slots += [((k + 0.5) / n, name) for k in range(n)]
-        return [name for _, name in sorted(slots, key=lambda s: (s[0], list(self.counts).index(s[1])))]
+        return [
+            name for _, name in sorted(slots, key=lambda s: (s[0], list(self.counts).index(s[1])))
+        ]
 
     def assignments(self) -> list[tuple[int, str, int]]:
         """(episode index, task, seed) for every episode."""
@@ -188,7 +190,9 @@ def generate(
                 f"{ {k: old.get(k) for k in diff} }); use another out=DIR or delete it"
             )
     elif (root / "meta" / "info.json").exists():
-        raise GenerateError(f"{root} already holds a dataset not made by this plan; use another out")
+        raise GenerateError(
+            f"{root} already holds a dataset not made by this plan; use another out"
+        )
     plan_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = plan_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(plan.to_json(), indent=1, sort_keys=True))

@@ -273,7 +273,7 @@ def import_dataset(
             raise ActionRangeError(
                 f"{int(counts.sum())} of {checked} action values of {src} fall outside [-1, 1] "
                 f"after the model's normalisation ({per_dim}); refit the FAST tokenizer (and "
-                "its normaliser) on this data, or pass out_of_range='report' to import anyway "
+                "its normaliser) on this data, or pass out_of_range='report' (sa-moe data import: data.out_of_range=report) to import anyway "
                 "and keep these counts in the manifest"
             )
 

@@ -63,7 +63,9 @@ class SceneTask(Task):
             suite = pick(rng, self.suites, "tabletop suites")
             k = int(pick(rng, self.tasks or tuple(range(len(TASKS[suite]))), "tabletop tasks"))
             spec = TASKS[suite][k]
-            para = pick(rng, splits.paraphrase_indices(split, len(spec.instructions)), "paraphrases")
+            para = pick(
+                rng, splits.paraphrase_indices(split, len(spec.instructions)), "paraphrases"
+            )
             node = {"_plugin_": "tabletop", "suite": suite, "task": k, "instruction_index": para}
             fields = {"suite": suite, "task_index": k, "task_name": spec.name, "paraphrase": para}
             return node, spec.instructions[para], fields
@@ -74,7 +76,11 @@ class SceneTask(Task):
             raise TaskError(f"task {self.name}: unknown playtable task {name!r}")
         form = pick(rng, splits.paraphrase_indices(split, len(splits.PLAYTABLE_FORMS)), "forms")
         text = splits.PLAYTABLE_FORMS[form].format(TASKS[name].instruction)
-        return {"_plugin_": "playtable", "task": name}, text, {"task_name": name, "paraphrase": form}
+        return (
+            {"_plugin_": "playtable", "task": name},
+            text,
+            {"task_name": name, "paraphrase": form},
+        )
 
     def _base(
         self, seed: int, split: str, speaker: Speaker | None

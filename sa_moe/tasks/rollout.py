@@ -48,9 +48,9 @@ def state_vector(env_name: str, obs: Mapping[str, Any]) -> np.ndarray | None:
 
         w, x, y, z = np.asarray(obs["robot0_eef_quat"], dtype=np.float64)
         rotvec = Rotation.from_quat([x, y, z, w]).as_rotvec()
-        return np.concatenate(
-            [obs["robot0_eef_pos"], rotvec, obs["robot0_gripper_qpos"]]
-        ).astype(np.float32)
+        return np.concatenate([obs["robot0_eef_pos"], rotvec, obs["robot0_gripper_qpos"]]).astype(
+            np.float32
+        )
     if "robot_obs" in obs:
         return np.asarray(obs["robot_obs"], dtype=np.float32)
     return None
@@ -164,7 +164,12 @@ def _with_env(sc: Scenario, voice: Any, env: Any, lines: list[Line]) -> Recorded
             lines[r.reply_to].end + answer_seconds(r.text or texts.get(i, "x" * 24))
             for i, r in enumerate(sc.replies)
         ]
-        if motion_done and not pending and not chain and t >= max([*ends, motion_end, sc.seconds]) + TAIL:
+        if (
+            motion_done
+            and not pending
+            and not chain
+            and t >= max([*ends, motion_end, sc.seconds]) + TAIL
+        ):
             break
         for key in cams.values():
             frames[key].append(np.asarray(obs[key]))
@@ -239,7 +244,6 @@ def _with_env(sc: Scenario, voice: Any, env: Any, lines: list[Line]) -> Recorded
 def _line(voice: Any, text: str, at: float, speaker: Any) -> Line:
     n = len(voice.synthesize(text, speaker))
     return Line(text=text, at=round(float(at), 3), seconds=n / SAMPLE_RATE, kind="instruction")
-
 
 
 def motion_probe(node: Mapping[str, Any], seed: int, every: int = 5) -> tuple[float, list[str]]:

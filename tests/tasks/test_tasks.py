@@ -73,7 +73,10 @@ def test_task_generates_valid_train_episodes(voice, name, env):
     assert set(ep.cameras) == {"front", "wrist"}
     assert all(f.shape[1:] == (64, 64, 3) for f in ep.frames.values())
     assert ep.num_frames == round(ep.duration * ep.fps)
-    assert ep.state is not None and ep.state.shape == (ep.num_frames, 8 if env == "tabletop" else 15)
+    assert ep.state is not None and ep.state.shape == (
+        ep.num_frames,
+        8 if env == "tabletop" else 15,
+    )
     # nothing moves until the instruction has been spoken
     instr = ep.speech[0]
     before = np.flatnonzero(ep.acting)
