@@ -67,6 +67,14 @@ class System:
     ``sa_moe.modality.Modality``; fill_ids: segment -> ids of its fill value (the dummy action);
     prompt_ids: task -> system prompt ids (when the layout has a prompt). ``cfg`` is kept for
     records only: nothing downstream reads it.
+
+    layouts: mode -> the layout of that mode when it differs in segments from ``layout`` (ELLSA's
+    speech-only block has one image slot where the default block has two cameras). ``build``
+    finds it as the config ``layout/<layout name>_<mode>.yaml`` on the config search path and
+    routes it like ``layout``; the modalities are bound over the segments of every layout, so one
+    ``System`` (one model, one vocabulary) trains and runs both. ``layout_for(mode)`` picks it
+    (``layout.with_mode(mode)`` where there is none); ``for_mode(mode)`` is this system seen
+    through it: ``DuplexSession(system.for_mode("speech_only"), task="asr")``.
     """
 
     cfg: DictConfig | None = None
@@ -82,16 +90,50 @@ class System:
     prompt_ids: dict[str, list[int]] = field(default_factory=dict)
     voice: Any = None
     speech_output: Any = None
+    layouts: dict[str, Any] = field(default_factory=dict)
 
-    def modality(self, segment: str) -> Any:
-        """The bound modality of ``segment`` (None when the config builds none for its kind)."""
-        return self.modalities.get(self.layout.segment(segment).modality)
+    def modality(self, segment: Any) -> Any:
+        """The bound modality of ``segment`` (a ``Segment`` or the name of one in ``layout`` or a
+        mode's layout; None when the config builds none for its kind)."""
+        if isinstance(segment, str):
+            for layout in (self.layout, *self.layouts.values()):
+                if segment in {s.name for s in layout.all_segments}:
+                    segment = layout.segment(segment)
+                    break
+            else:
+                segment = self.layout.segment(segment)  # raises, naming the segments
+        return self.modalities.get(segment.modality)
 
-    def sequence_builder(self, **kwargs: Any) -> Any:
-        """A ``SequenceBuilder`` for this system's layout, ids and fills."""
+    def layout_for(self, mode: str) -> Any:
+        """The layout of ``mode`` (``default`` or ``speech_only``): ``layout`` in its own mode, a
+        sibling of ``layouts`` when the experiment has one, else ``layout.with_mode(mode)`` (same
+        segments, those inactive in ``mode`` hold their fill)."""
+        from sa_moe.sequence.layout import MODES, LayoutError
+
+        if mode not in MODES:
+            raise LayoutError(f"unknown layout mode {mode!r}; modes are {MODES}")
+        if mode == self.layout.mode:
+            return self.layout
+        if mode in self.layouts:
+            return self.layouts[mode]
+        return self.layout.with_mode(mode)
+
+    def for_mode(self, mode: str) -> System:
+        """The system with ``layout_for(mode)`` as its layout (every part shared, nothing copied):
+        what a session or a sequence builder of that mode is built from."""
+        layout = self.layout_for(mode)
+        if layout is self.layout:
+            return self
+        from dataclasses import replace
+
+        return replace(self, layout=layout, layouts={self.layout.mode: self.layout, **self.layouts})
+
+    def sequence_builder(self, mode: str | None = None, **kwargs: Any) -> Any:
+        """A ``SequenceBuilder`` for this system's layout (or ``layout_for(mode)``), ids and fills."""
         from sa_moe.sequence import SequenceBuilder
 
-        return SequenceBuilder(self.layout, self.token_ids, fill_ids=self.fill_ids, **kwargs)
+        layout = self.layout if mode is None else self.layout_for(mode)
+        return SequenceBuilder(layout, self.token_ids, fill_ids=self.fill_ids, **kwargs)
 
     @classmethod
     def assemble(
@@ -104,11 +146,13 @@ class System:
         encoders: Mapping[str, Any] | None = None,
         env: Any = None,
         cfg: DictConfig | None = None,
+        layouts: Mapping[str, Any] | None = None,
     ) -> System:
         """Join built parts: the ``SAMoE``, the vocabulary (``attach_vocabulary``), the env.
 
         experts: in route order (a mapping or objects with ``.name``); modalities: bound here
-        (a mapping by modality name, or instances, keyed by their ``spec.name``).
+        (a mapping by modality name, or instances, keyed by their ``spec.name``); layouts: mode ->
+        a layout of that mode with other segments (``System.layouts``), bound with ``layout``.
         """
         from sa_moe.model import SAMoE
 
@@ -124,9 +168,19 @@ class System:
             encoders=dict(encoders or {}),
             modalities=mods,
             env=env,
+            layouts=dict(layouts or {}),
         )
+        for mode, other in system.layouts.items():
+            if other.mode != mode or list(other.experts) != list(layout.experts):
+                raise BuildError(
+                    f"layouts[{mode!r}]: layout {other.name!r} is in mode {other.mode!r} and routes "
+                    f"to {list(other.experts)}; it must be in mode {mode!r} and route to the "
+                    f"experts of {layout.name!r} ({list(layout.experts)}), in the same order"
+                )
         system.model = SAMoE(list(system.experts.values()))
-        system.token_ids, system.fill_ids = attach_vocabulary(system.experts, layout, mods)
+        system.token_ids, system.fill_ids = attach_vocabulary(
+            system.experts, layout, mods, others=tuple(system.layouts.values())
+        )
         if env is not None:
             for m in mods.values():
                 m.bind_env(env)
@@ -138,9 +192,15 @@ class System:
 
 
 def attach_vocabulary(
-    experts: Mapping[str, Any], layout: Any, modalities: Mapping[str, Any]
+    experts: Mapping[str, Any],
+    layout: Any,
+    modalities: Mapping[str, Any],
+    others: Sequence[Any] = (),
 ) -> tuple[Any, dict[str, list[int]]]:
     """All vocabulary surgery, in one documented order; returns (token ids, fill ids).
+
+    others: the layouts of other modes (``System.layouts``): their segments are bound with
+    ``layout``'s (a segment name means one segment in every mode) and their special tokens added.
 
     1. each modality's ``prepare``: the shared text tokenizer goes to the text-side experts that
        have none (tiny experts), so a special token gets one id in both;
@@ -153,8 +213,12 @@ def attach_vocabulary(
     """
     from sa_moe.modality import BindContext
 
+    segments = {s.name: s for s in layout.all_segments}
+    for other in others:
+        for s in other.all_segments:
+            segments.setdefault(s.name, s)
     by_modality: dict[str, list[Any]] = {}
-    for seg in layout.all_segments:
+    for seg in segments.values():
         by_modality.setdefault(seg.modality, []).append(seg)
     contexts = {
         name: BindContext(layout, tuple(by_modality.get(m.spec.name, ())), experts)
@@ -163,6 +227,14 @@ def attach_vocabulary(
     for name, m in modalities.items():
         m.prepare(contexts[name])
     token_ids = layout.attach(experts)
+    if others:  # tokens already added keep their ids; a mode's own tokens join the table
+        from sa_moe.sequence.tokens import SpecialTokenIds
+
+        table = {e: dict(token_ids.ids(e)) for e in token_ids.experts}
+        for other in others:
+            for e, ids in other.attach(experts).by_expert.items():
+                table.setdefault(e, {}).update(ids)
+        token_ids = SpecialTokenIds(table)
     for name, m in modalities.items():
         contexts[name].token_ids = token_ids
         m.bind(contexts[name])
@@ -200,7 +272,7 @@ def attach_vocabulary(
                     "vocab_size"
                 )
     fill_ids: dict[str, list[int]] = {}
-    for seg in layout.segments:
+    for seg in segments.values():
         if seg.fill == "dummy_action":
             m = modalities.get(seg.modality)
             ids = m.fill_ids(seg) if m is not None else None
@@ -451,6 +523,77 @@ def build_layout(cfg: DictConfig, experts: Collection[str]) -> Any:
     return layout
 
 
+def _config_file(relative: str) -> Path | None:
+    """The first ``relative`` config file on the search path: sa-moe's ``conf/``, then every
+    plugin's ``sa_moe_config_searchpath`` directory (``pkg://`` or ``file://``)."""
+    import importlib.resources
+
+    from sa_moe.conf import CONF_DIR
+
+    roots: list[Any] = [CONF_DIR]
+    for entry in get_plugin_manager().config_searchpath():
+        kind, _, where = entry.path.partition("://")
+        try:
+            roots.append(importlib.resources.files(where) if kind == "pkg" else Path(where))
+        except (ImportError, TypeError, ValueError):  # a broken plugin is reported elsewhere
+            continue
+    for root in roots:
+        candidate = root.joinpath(*relative.split("/"))
+        if candidate.is_file():
+            return Path(str(candidate))
+    return None
+
+
+def mode_layouts(layout: Any) -> dict[str, Any]:
+    """The layouts of ``layout``'s other modes: ``layout/<name>_<mode>.yaml`` where the search
+    path has one (``ellsa_1s_speech_only``), routed like ``layout`` (a segment keeps the expert of
+    ``layout``'s segment of that name, else of its role) and with ``layout``'s prompt."""
+    from dataclasses import replace
+
+    from sa_moe.sequence.layout import MODES, TimeBlockLayout
+
+    out: dict[str, Any] = {}
+    for mode in MODES:
+        path = _config_file(f"layout/{layout.name}_{mode}.yaml") if mode != layout.mode else None
+        if path is None:
+            continue
+        other = TimeBlockLayout.from_config(OmegaConf.load(path), specs=_registered_spec)
+        where = f"layout {other.name!r} ({path})"
+        if other.mode != mode:
+            raise BuildError(
+                f"{where} is the {mode} layout of {layout.name!r} by its name but is in mode "
+                f"{other.mode!r}; set its mode: {mode}"
+            )
+        if other.block_seconds != layout.block_seconds:
+            raise BuildError(
+                f"{where} has {other.block_seconds} s blocks, {layout.name!r} "
+                f"{layout.block_seconds} s; the modes of one experiment share the block length"
+            )
+        by_name = {s.name: s.expert for s in layout.segments}
+        by_role: dict[str, set[str]] = {}
+        for s in layout.segments:
+            by_role.setdefault(s.role, set()).add(s.expert)
+        segments = []
+        for s in other.segments:
+            experts = {by_name[s.name]} if s.name in by_name else by_role.get(s.role, set())
+            if len(experts) != 1:
+                raise BuildError(
+                    f"{where}: segment {s.name!r} (role {s.role!r}) has no one expert to take from "
+                    f"{layout.name!r} (candidates: {sorted(experts)}); name its expert in the "
+                    "config or give the default layout a segment of that name"
+                )
+            segments.append(replace(s, expert=experts.pop()))
+        out[mode] = TimeBlockLayout(
+            block_seconds=other.block_seconds,
+            segments=tuple(segments),
+            prompt=layout.prompt,
+            mode=mode,
+            experts=layout.experts,
+            name=other.name,
+        )
+    return out
+
+
 def _plugin_group(system: System, key: str, kind: str) -> dict[str, Any]:
     nodes = system.cfg.get(key) or {}
     out = getattr(system, key)
@@ -506,6 +649,7 @@ def build(cfg: DictConfig, *, parts: Collection[str] | None = None) -> System:
                 encoders=system.encoders,
                 env=env,
                 cfg=cfg,
+                layouts=mode_layouts(layout),
             )
         else:
             if system.experts:

@@ -14,7 +14,18 @@ built from a config node, carry one segment kind through the whole data path:
   ``decode(segment, ids) -> Decoded`` turns them into words or actions with every repair named;
 - **its pre/post steps**: ``pipeline`` is an explicit, ordered, inspectable list of ``Step``s
   (normalisation, vocabulary offsets and id mappings, gripper binarisation), in the manner of
-  LeRobot's processor pipelines; ``sa-moe describe`` prints it.
+  LeRobot's processor pipelines; ``sa-moe describe`` prints it;
+- **how a recorded episode trains it** (``sa_moe.data.timeline``): ``recorded_source`` finds an
+  input's stream in an episode (its camera roles), ``target_source`` names where an output
+  segment's targets are recorded (``"answers"``: the timed answers; ``"actions"`` or an
+  observation key: a series per control step), ``resample`` turns a block's control steps into
+  the segment's frames, and ``target(segment, raw) -> ids`` gives the label ids;
+- **what its frozen parts produce** (``sa_moe.data.cache``): ``frozen`` runs the parts that do not
+  train (a tokenizer, a frozen encoder) into plain arrays in their own id space,
+  ``cache_fingerprint`` names those parts by SHA-256, and ``from_frozen`` does the rest (the
+  vocabulary mapping, a trainable adapter): ``from_frozen(frozen(raw))`` equals ``encode(raw)``
+  for inputs and ``target(raw)`` for outputs. A modality without them is encoded from its raw
+  stream every time.
 
 Binding happens once, in ``sa_moe.build`` (``prepare`` before the layout's special tokens are
 added, ``bind`` after, ``bind_env`` when an env is built), so the runtime reads no config and
@@ -23,6 +34,8 @@ never switches on a modality's name.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -35,10 +48,63 @@ from sa_moe.sequence.layout import Segment, TimeBlockLayout
 from sa_moe.sequence.modality import ModalitySpec
 from sa_moe.sequence.tokens import SpecialTokenIds
 
-#: the user's audio channel: ``BlockInput.audio``
+#: the user's audio channel: ``BlockInput.audio`` (``RecordedEpisode.audio``)
 AUDIO = "audio"
+#: an output segment's recorded targets: the episode's timed answers (``RecordedEpisode.answers``)
+ANSWERS = "answers"
+#: an output segment's recorded targets: the actions of every control step (``.actions``)
+ACTIONS = "actions"
 
 Content = list[int] | torch.Tensor | int
+#: what a modality's frozen parts make of one raw value: named plain arrays (tokenizer ids in the
+#: tokenizer's own id space, fbank or frozen-encoder features)
+Frozen = dict[str, np.ndarray]
+
+
+def fingerprint(*parts: Any) -> str:
+    """SHA-256 (hex) of ``parts``, for ``Modality.cache_fingerprint``.
+
+    Tensors and arrays hash their dtype, shape and bytes; ``nn.Module``s their ``state_dict``
+    (sorted by name); mappings their sorted items; lists and tuples their items; strings and bytes
+    themselves; anything else its ``json.dumps`` (``repr`` when not JSON-able).
+    """
+    h = hashlib.sha256()
+
+    def feed(x: Any) -> None:
+        if isinstance(x, torch.nn.Module):
+            x = x.state_dict()
+        if isinstance(x, torch.Tensor):
+            x = x.detach().cpu()
+            if x.dtype == torch.bfloat16:
+                x = x.float()
+            x = x.numpy()
+        if isinstance(x, np.ndarray):
+            a = np.ascontiguousarray(x)
+            h.update(f"array {a.dtype.str} {a.shape}:".encode())
+            h.update(a.tobytes())
+        elif isinstance(x, Mapping):
+            h.update(f"map {len(x)}:".encode())
+            for k in sorted(x, key=str):
+                feed(str(k))
+                feed(x[k])
+        elif isinstance(x, list | tuple):
+            h.update(f"seq {len(x)}:".encode())
+            for v in x:
+                feed(v)
+        elif isinstance(x, bytes):
+            h.update(b"bytes %d:" % len(x) + x)
+        elif isinstance(x, str):
+            b = x.encode()
+            h.update(b"str %d:" % len(b) + b)
+        else:
+            try:
+                h.update(("json:" + json.dumps(x, sort_keys=True)).encode())
+            except TypeError:
+                h.update(("repr:" + repr(x)).encode())
+
+    for p in parts:
+        feed(p)
+    return h.hexdigest()
 
 
 class ModalityError(SaMoeError, ValueError):
@@ -143,7 +209,11 @@ class Modality:
     An input modality overrides ``source`` and ``encode`` (and ``reset``/``reencode`` when it keeps
     streaming state); an output modality overrides ``allowed_ids``, ``decode`` and, if its segment
     fills with a value, ``fill_ids``. ``id_ranges`` reports which expert ids its content uses, so
-    the build can prove the text, special, image and action ranges disjoint.
+    the build can prove the text, special, image and action ranges disjoint. To train from
+    recorded episodes an output modality overrides ``target_source`` and ``target`` (or
+    ``frozen`` + ``from_frozen``); an input modality needs nothing more than ``source`` and
+    ``encode``, and gets its tokenized cache by overriding ``frozen``, ``from_frozen`` and
+    ``cache_fingerprint``.
     """
 
     spec: ClassVar[ModalitySpec]
@@ -221,3 +291,82 @@ class Modality:
     def describe(self) -> str:
         """One line for ``sa-moe describe``."""
         return repr(self.pipeline)
+
+    # ---- recorded episodes: training targets, the tokenized cache ---------------------------
+    def recorded_source(self, segment: Segment, cameras: Mapping[str, str]) -> StreamSource | None:
+        """Where ``segment``'s stream is in a recorded episode whose camera roles map to
+        observation keys ``cameras`` (``RecordedEpisode.cameras``, e.g. ``{"front":
+        "observation.images.image"}``); default ``source(segment)``. A camera modality reads the
+        key of its segment's role here."""
+        return self.source(segment)
+
+    def target_source(self, segment: Segment) -> StreamSource | None:
+        """Where an output segment's training targets are recorded (None: none; it holds its fill).
+
+        ``StreamSource(ANSWERS)``: the episode's timed answers; ``target`` gets each answer's text
+        and the loader spreads the ids over blocks by the segment's budget (``text_blocks``).
+        ``StreamSource(ACTIONS or an observation key, series=True)``: one reading per control
+        step; each block's steps are grouped into ``segment.budget`` frames, ``resample`` makes
+        them one chunk ``[budget, D]`` and ``target`` gets that chunk.
+        """
+        return None
+
+    def resample(self, segment: Segment, groups: Sequence[np.ndarray]) -> np.ndarray:
+        """One block's control steps -> its frames ``[len(groups), D]``.
+
+        groups: per frame, the readings ``[n_steps, D]`` of the control steps it covers (empty
+        past the end of the recording). Default: the mean of each group (an empty one repeats the
+        previous frame, zeros for the first).
+        """
+        frames: list[np.ndarray] = []
+        width = next((g.shape[1:] for g in groups if len(g)), None)
+        for g in groups:
+            if len(g):
+                frames.append(np.asarray(g, dtype=np.float64).mean(0))
+            elif frames:
+                frames.append(frames[-1])
+            else:
+                frames.append(np.zeros(width or (0,), dtype=np.float64))
+        return np.stack(frames)
+
+    def target(self, segment: Segment, raw: Any) -> list[int | str]:
+        """Label ids (the expert's vocabulary; markers by name) of one raw target of ``segment``:
+        an answer's text, or one block's chunk ``[budget, D]`` (see ``target_source``).
+
+        Default: ``from_frozen(segment, frozen(segment, [raw])[0])``.
+        """
+        parts = self.frozen(segment, [raw])
+        if parts is None:
+            raise ModalityError(
+                f"modality {self.spec.name!r} ({type(self).__name__}) gives no training targets "
+                f"for output segment {segment.name!r}: implement target() (or frozen() and "
+                "from_frozen())"
+            )
+        return list(self.from_frozen(segment, parts[0], block=0))  # type: ignore[arg-type]
+
+    def cache_fingerprint(self, segment: Segment) -> dict[str, str]:
+        """part name -> SHA-256 (``fingerprint``) of each frozen part ``frozen`` runs for
+        ``segment`` (its tokenizer's serialised state, a frozen encoder's weights, the settings
+        its output depends on); {} = nothing to cache. A cache built with other values is refused."""
+        return {}
+
+    def frozen(self, segment: Segment, raws: Sequence[Any]) -> list[Frozen] | None:
+        """What the frozen parts make of every raw value of one stream, in order (None: this
+        modality has no frozen parts to cache).
+
+        raws: an input segment's blocks of one stream (no batch dimension: ``[samples]``,
+        ``[H, W, 3]``), from block 0 on (a streaming modality runs them as one stream, leaving the
+        live streaming state as it was); or an output segment's raw targets (answers' texts,
+        block chunks). Returns plain arrays in the tokenizers' own id spaces.
+        """
+        return None
+
+    def from_frozen(self, segment: Segment, parts: Frozen, *, block: int) -> Content:
+        """The rest of ``encode`` (or ``target``) from one ``frozen`` value of one item: content
+        ids or ``[n, hidden]`` embeddings (label ids for an output). Streaming modalities are fed
+        in block order after ``reset(1)``; trainable parts (an adapter) run with autograd as the
+        caller sets it."""
+        raise ModalityError(
+            f"modality {self.spec.name!r} ({type(self).__name__}) has no frozen parts for "
+            f"segment {segment.name!r}: implement from_frozen() together with frozen()"
+        )

@@ -22,8 +22,9 @@ from typing import Any
 
 from sa_moe.plugins.speech.tts import Speaker
 from sa_moe.tasks import splits
-from sa_moe.tasks.base import Line, Reply, Scenario, Task, TaskError, np_rng, pick
+from sa_moe.tasks.base import Task, np_rng, pick
 from sa_moe.tasks.rollout import make_env, motion_probe, motion_seconds
+from sa_moe.tasks.scenario import Line, Reply, Scenario, TaskError
 
 CANCEL_REPLY = "Action Cancelled."
 REFUSAL = "Sorry, I cannot do that: {}."

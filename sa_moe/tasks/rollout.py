@@ -23,7 +23,7 @@ import numpy as np
 
 from sa_moe.data.episode import Answer, RecordedEpisode, Speech
 from sa_moe.plugins.speech.audio import SAMPLE_RATE
-from sa_moe.tasks.base import Line, Reply, Scenario, TaskError, answer_seconds
+from sa_moe.tasks.scenario import Line, Reply, Scenario, TaskError, answer_seconds
 
 TAIL = 1.0  # seconds after the last event
 

@@ -6,7 +6,8 @@ from functools import cache
 
 from sa_moe.plugins.speech.tts import Speaker
 from sa_moe.tasks import splits
-from sa_moe.tasks.base import Reply, Scenario, Task, pick
+from sa_moe.tasks.base import Task, pick
+from sa_moe.tasks.scenario import Reply, Scenario
 
 
 @cache

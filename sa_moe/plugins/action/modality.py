@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from sa_moe.modality import BindContext, Decoded, Modality, ModalityError, Pipeline, Step
+from sa_moe.modality.base import ACTIONS, Frozen, StreamSource, fingerprint
 from sa_moe.plugins.action.vocab import FastVocabMapping
 from sa_moe.sequence.layout import Segment
 from sa_moe.sequence.modality import ACTION
@@ -119,6 +120,68 @@ class ActionModality(Modality):
     def encode_chunk(self, segment: Segment, chunk: np.ndarray) -> list[int]:
         """Raw actions [T, D] -> expert ids: the pipeline's encode (normalise, FAST, vocabulary)."""
         return list(self.pipeline_for(segment).encode(np.asarray(chunk, dtype=np.float64)))
+
+    # ---- training targets -----------------------------------------------------------------
+    def target_source(self, segment: Segment) -> StreamSource | None:
+        """The episode's actions, one per control step (``ACTIONS``)."""
+        return StreamSource(ACTIONS, series=True)
+
+    def resample(self, segment: Segment, groups: Sequence[np.ndarray]) -> np.ndarray:
+        """Control steps -> one label frame per group ``[len(groups), D]``: the mean of the
+        steps' position/rotation deltas and the last step's gripper.
+
+        Holding that mean for the group's steps (the runtime holds each action for
+        ``steps_per_action`` control steps) moves the arm as far as the steps did; the gripper is
+        a command, not a delta, so the latest one counts. An empty group (past the end of the
+        recording) is a hold: no motion, the gripper as it was.
+        """
+        frames: list[np.ndarray] = []
+        width = next((g.shape[1] for g in groups if len(g)), self.action_dim)
+        gripper = -1.0  # LIBERO's open gripper, until a step says otherwise
+        for g in groups:
+            g = np.asarray(g, dtype=np.float64)
+            if len(g):
+                frame = g.mean(0)
+                frame[-1] = g[-1, -1]
+            else:
+                frame = np.zeros(width, dtype=np.float64)
+                frame[-1] = frames[-1][-1] if frames else gripper
+            frames.append(frame)
+        return np.stack(frames)
+
+    def target(self, segment: Segment, raw: Any) -> list[int | str]:
+        """One block's raw chunk ``[budget, D]`` -> expert ids (``encode_chunk``)."""
+        return list(self.encode_chunk(segment, np.asarray(raw, dtype=np.float64)))
+
+    def cache_fingerprint(self, segment: Segment) -> dict[str, str]:
+        tok = self.tokenizer
+        bpe = getattr(tok, "bpe", None)
+        norm = self.normalizer.to_dict() if hasattr(self.normalizer, "to_dict") else None
+        config = {
+            k: getattr(tok, k, None)
+            for k in ("scale", "min_token", "max_token", "time_horizon", "action_dim", "clip_range")
+        }
+        state = bpe.to_str() if bpe is not None else repr(tok)
+        return {
+            "fast": fingerprint(type(tok).__name__, state, config, norm),
+            "frames": fingerprint(segment.budget, self.action_dim),
+        }
+
+    def frozen(self, segment: Segment, raws: Sequence[Any]) -> list[Frozen] | None:
+        """Raw chunks ``[budget, D]`` -> ``{"fast": int64 FAST ids}`` each: the pipeline's
+        ``normalize`` and ``fast`` steps (its ``vocab`` step is ``from_frozen``)."""
+        out = []
+        for raw in raws:
+            x = np.asarray(raw, dtype=np.float64)
+            if self.normalizer is not None:
+                x = self.normalizer.normalize(x)
+            ids = self.tokenizer.encode(np.asarray(x, dtype=np.float64))
+            out.append({"fast": np.asarray([int(i) for i in ids], dtype=np.int64)})
+        return out
+
+    def from_frozen(self, segment: Segment, parts: Frozen, *, block: int) -> list[int]:
+        """FAST ids -> expert ids (``last_id - f``)."""
+        return [int(i) for i in self.maps[segment.name].to_expert(parts["fast"].tolist())]
 
     # ---- output -------------------------------------------------------------------------------
     def fill_ids(self, segment: Segment) -> list[int] | None:

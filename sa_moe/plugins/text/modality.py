@@ -10,9 +10,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from sa_moe.modality import BindContext, Decoded, Modality, ModalityError, Pipeline, Step
+from sa_moe.modality.base import ANSWERS, Frozen, StreamSource, fingerprint
 from sa_moe.sequence import tokens as tk
 from sa_moe.sequence.layout import SYSTEM_PROMPTS, Segment
 from sa_moe.sequence.modality import TEXT
@@ -100,6 +102,40 @@ class TextModality(Modality):
                 f"no system prompt for task {task!r}; known: {sorted(self.prompts)}"
             )
         return list(self.tokenizer.encode(self.prompts[task]))
+
+    # ---- training targets -----------------------------------------------------------------
+    def text_ids(self, text: str) -> list[int]:
+        """An answer's text -> the text experts' ids (BPE, no special token added or allowed)."""
+        ids = [int(i) for i in self.tokenizer.encode(text)]
+        ordinary = getattr(self, "_ordinary", None)
+        bad = [i for i in ids if ordinary is not None and i not in ordinary]
+        if bad:
+            raise ModalityError(
+                f"text {text!r} tokenises to special token {self._token_name(bad[0])} (id "
+                f"{bad[0]}); an answer is plain text: remove the token from the text"
+            )
+        return ids
+
+    def target_source(self, segment: Segment) -> StreamSource | None:
+        """The episode's timed answers (``ANSWERS``)."""
+        return StreamSource(ANSWERS)
+
+    def target(self, segment: Segment, raw: Any) -> list[int | str]:
+        """An answer's text -> its ids (``text_ids``); the loader cuts them per block."""
+        return list(self.text_ids(str(raw)))
+
+    def cache_fingerprint(self, segment: Segment) -> dict[str, str]:
+        hf = getattr(self.tokenizer, "hf", None)
+        backend = getattr(hf, "backend_tokenizer", None)
+        state = backend.to_str() if backend is not None else repr(self.tokenizer)
+        return {"text_tokenizer": fingerprint(type(self.tokenizer).__name__, state)}
+
+    def frozen(self, segment: Segment, raws: Sequence[Any]) -> list[Frozen] | None:
+        """Answer texts -> ``{"ids": int64 [n]}`` each."""
+        return [{"ids": np.asarray(self.text_ids(str(r)), dtype=np.int64)} for r in raws]
+
+    def from_frozen(self, segment: Segment, parts: Frozen, *, block: int) -> list[int]:
+        return [int(i) for i in parts["ids"]]
 
     # ---- output -------------------------------------------------------------------------------
     def allowed_ids(self, segment: Segment) -> torch.Tensor | None:

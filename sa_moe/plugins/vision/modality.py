@@ -8,13 +8,14 @@ null). Each image segment reads one camera; the env names the observation key of
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from sa_moe.errors import StreamError
 from sa_moe.modality import BindContext, Modality, ModalityError, Pipeline, Step, StreamSource
+from sa_moe.modality.base import Frozen, fingerprint
 from sa_moe.plugins.vision.base import ImageVocabMapping
 from sa_moe.sequence.layout import Segment
 from sa_moe.sequence.modality import IMAGE
@@ -112,6 +113,15 @@ class ImageModality(Modality):
             )
         return StreamSource(self.keys[role])
 
+    def recorded_source(self, segment: Segment, cameras: Mapping[str, str]) -> StreamSource | None:
+        """The episode's key of the segment's camera role (``cameras[role]``), else ``source``."""
+        role = self._role(segment)
+        if role is None:
+            return None
+        if role in cameras:
+            return StreamSource(cameras[role])
+        return self.source(segment)
+
     def encode(self, segment: Segment, raw: Any, *, block: int) -> list[list[int]]:
         img = np.asarray(raw)
         if img.ndim != 4 or img.shape[-1] != 3:
@@ -121,3 +131,31 @@ class ImageModality(Modality):
             )
         ids = self.tokenizer.encode(img).reshape(img.shape[0], -1)
         return self.maps[segment.name].to_expert(ids).tolist()
+
+    # ---- the tokenized cache --------------------------------------------------------------
+    def cache_fingerprint(self, segment: Segment) -> dict[str, str]:
+        tok = self.tokenizer
+        model = getattr(tok, "model", None)
+        config = getattr(model, "config", None)
+        config = vars(config) if config is not None and hasattr(config, "__dict__") else config
+        weights = model if model is not None else repr(tok)
+        return {"image_tokenizer": fingerprint(type(tok).__name__, repr(config), weights)}
+
+    def frozen(self, segment: Segment, raws: Sequence[Any]) -> list[Frozen] | None:
+        """Frames ``[H, W, 3]`` -> ``{"codes": int64 [h * w]}`` codebook ids each, one frame per
+        tokenizer call (as the live session encodes them)."""
+        out = []
+        for k, raw in enumerate(raws):
+            img = np.asarray(raw)
+            if img.ndim != 3 or img.shape[-1] != 3:
+                raise StreamError(
+                    f"block {k}: {segment.name!r} frame must be uint8 [H, W, 3], got shape "
+                    f"{tuple(img.shape)}"
+                )
+            codes = np.asarray(self.tokenizer.encode(img[None]), dtype=np.int64).reshape(-1)
+            out.append({"codes": codes})
+        return out
+
+    def from_frozen(self, segment: Segment, parts: Frozen, *, block: int) -> list[int]:
+        """Codebook ids -> expert ids (``offset + code``)."""
+        return self.maps[segment.name].to_expert(parts["codes"]).tolist()
