@@ -237,7 +237,7 @@ COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "run": run,
     "data": data,
 }
-DATA_SUBCOMMANDS = ("generate", "describe", "import")
+DATA_SUBCOMMANDS = ("generate", "describe", "import", "cache")
 
 
 def data_argv(rest: Sequence[str]) -> list[str] | str:

@@ -4,6 +4,7 @@
     sa-moe data generate 'data.tasks={speech_manipulation: 2, barge_in: 1}' env=playtable out=DIR
     sa-moe data describe DIR
     sa-moe data import PATH out=DIR [data.key_map=libero_lerobot] [data.out_of_range=report]
+    sa-moe data cache DIR experiment=ellsa     the tokenized cache of DIR for that experiment
 
 This is the one place that reads ``cfg.data``; generation, the reader and the importer receive
 objects. Bad settings are refused before anything is generated.
@@ -153,6 +154,45 @@ def dataset_summary(path: Path, block_seconds: float) -> dict[str, Any]:
     }
 
 
+def token_summary(path: Path, system: Any, sample: int = 20) -> dict[str, dict[str, float]]:
+    """Per task, over up to ``sample`` episodes cut for ``system``'s layout: mean ids per block
+    of each segment (speech: embeddings; text: answer ids, ``<|silence|>`` excluded; action: FAST
+    ids of the blocks that act) and the sequence rows per episode (full context, no windows)."""
+    from sa_moe.data.lerobot import LeRobotDataset
+    from sa_moe.data.timeline import episode_timeline
+    from sa_moe.sequence import tokens as tk
+
+    ds = LeRobotDataset(path)
+    by_task: dict[str, list[int]] = {}
+    for row in ds.episodes_table():
+        task = str((row.get("meta") or {}).get("task") or "lerobot")
+        by_task.setdefault(task, []).append(int(row["episode_index"]))
+    out: dict[str, dict[str, float]] = {}
+    for task, idx in sorted(by_task.items()):
+        sums: Counter[str] = Counter()
+        counts: Counter[str] = Counter()
+        rows = blocks = 0
+        for i in idx[:sample]:
+            ep = ds.episode(i)
+            tl = episode_timeline(ep, system, encode_inputs=False)
+            builder = system.sequence_builder(mode=ep.mode, apply_history=False)
+            rows += builder.build(tl).length
+            blocks += tl.num_blocks
+            for blk in tl.blocks:
+                for seg, content in blk.content.items():
+                    n = content if isinstance(content, int) else len(content)
+                    if not isinstance(content, int):
+                        n = sum(1 for c in content if c != tk.SILENCE)
+                    if n:
+                        sums[seg] += n
+                        counts[seg] += 1
+        n_eps = min(len(idx), sample)
+        out[task] = {f"{seg}/block": round(sums[seg] / counts[seg], 1) for seg in sorted(sums)}
+        out[task]["blocks/episode"] = round(blocks / n_eps, 1)
+        out[task]["rows/episode"] = round(rows / n_eps, 1)
+    return out
+
+
 def describe_dataset(path: Path, cfg: DictConfig, console: Console) -> dict[str, Any]:
     """Print (and return) ``dataset_summary`` and the split table."""
     block = float(cfg.layout.block_seconds) if cfg.get("layout") is not None else 1.0
@@ -172,6 +212,18 @@ def describe_dataset(path: Path, cfg: DictConfig, console: Console) -> dict[str,
             f"made by sa-moe {s['manifest'].get('sa_moe_version')}: split {plan.get('split')}, "
             f"seed offset {plan.get('seed_offset')}, seeds {s['manifest'].get('seeds')}"
         )
+    if cfg.get("name"):  # an experiment is selected: its block and token statistics
+        tokens = token_summary(Path(path), _system(cfg), int(cfg.data.get("sample", 20)))
+        cols = sorted({k for v in tokens.values() for k in v})
+        t = Table(title=f"ids per block (where present) for {cfg.name}, first "
+                  f"{cfg.data.get('sample', 20)} episodes per task")  # fmt: skip
+        t.add_column("task")
+        for c in cols:
+            t.add_column(c)
+        for task, v in tokens.items():
+            t.add_row(task, *(str(v.get(c, "-")) for c in cols))
+        console.print(t)
+        s["tokens"] = tokens
     console.print(split_table())
     if cfg.data.get("json"):
         print(json.dumps(s, indent=1, default=str))
@@ -228,7 +280,41 @@ def _action_normalizer(cfg: DictConfig) -> Any:
     return getattr(tok, "normalizer", None)
 
 
+# --------------------------------------------------------------------------- cache
+def _system(cfg: DictConfig) -> Any:
+    from sa_moe.build import build
+
+    return build(cfg, parts=("model", "tokenizers", "encoders", "modalities", "layout"))
+
+
+def cache_command(cfg: DictConfig, console: Console) -> None:
+    """``sa-moe data cache DIR experiment=X``: build (or complete) DIR's tokenized cache."""
+    import time
+
+    from sa_moe.data.cache import dataset_cache, dataset_cache_root
+
+    path = _dataset_path(cfg, "cache")
+    system = _system(cfg)
+    root = dataset_cache_root(path, system)
+    console.print(f"token cache of {path} for {cfg.get('name') or 'this config'}: {root}")
+    t0 = time.perf_counter()
+    cache = dataset_cache(path, system)
+    size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+    console.print(
+        f"{len(cache)} episodes cached in {time.perf_counter() - t0:.1f} s, "
+        f"{size / 1e6:.2f} MB ({cache.manifest['fingerprints']['block_seconds']} s blocks)"
+    )
+
+
+def _dataset_path(cfg: DictConfig, what: str) -> Path:
+    path = cfg.data.get("path")
+    if not path or not Path(str(path)).exists():
+        raise DataConfigError(f"sa-moe data {what} needs an existing dataset PATH, got {path!r}")
+    return Path(str(path))
+
+
 DATA_COMMANDS = {
+    "cache": cache_command,
     "generate": generate_command,
     "describe": describe_command,
     "import": import_command,

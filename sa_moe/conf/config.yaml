@@ -69,6 +69,7 @@ data:
   image_size: 64         # camera side [px] of generated episodes
   progress: true
   json: false            # describe: also print the summary as JSON
+  sample: 20             # describe (with an experiment): episodes per task for token statistics
   key_map: auto          # import: auto | libero_lerobot | libero_openpi
   out_of_range: refuse   # import: actions outside the FAST tokenizer's range: refuse | report
 

@@ -329,3 +329,48 @@ def _frozen_parts(ep: RecordedEpisode, system: System) -> dict[str, dict[int, Fr
 
 
 __all__ = ["FORMAT", "TokenCache", "TokenCacheError", "cache_fingerprints", "episode_digest"]
+
+
+def dataset_cache_root(dataset: str | Path, system: System) -> Path:
+    """Where ``system``'s cache of ``dataset`` lives: ``<dataset>/cache/<16 hex of its
+    fingerprints>`` (beside the LeRobot files, which readers ignore), so the caches of several
+    block lengths or tokenizers sit side by side."""
+    return Path(dataset) / "cache" / fingerprint(cache_fingerprints(system))[:16]
+
+
+def dataset_cache(
+    dataset: str | Path,
+    system: System,
+    *,
+    build: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> TokenCache:
+    """The token cache of every episode of the LeRobot ``dataset`` for ``system`` (built or
+    completed first when ``build``; keys are the dataset's episode indices). progress:
+    ``(done, total)`` after each episode."""
+    from sa_moe.data.lerobot import LeRobotDataset
+
+    root = dataset_cache_root(dataset, system)
+    ds = LeRobotDataset(Path(dataset))
+    if not build:
+        cache = TokenCache.open(root, system)
+        missing = [i for i in range(ds.num_episodes) if i not in cache]
+        if missing:
+            raise TokenCacheError(
+                f"token cache {root} holds {len(cache)} of {ds.num_episodes} episodes; build it "
+                "with `sa-moe data cache DATASET experiment=...` (it resumes)"
+            )
+        return cache
+    done = set()
+    if (root / MANIFEST).is_file():
+        done = set(TokenCache.open(root, system).keys())
+
+    def episodes() -> Iterable[tuple[int, RecordedEpisode]]:
+        for i in range(ds.num_episodes):
+            if i not in done:  # skip decoding what is cached (build re-checks the digest)
+                yield i, ds.episode(i)
+            if progress is not None:
+                progress(i + 1, ds.num_episodes)
+
+    TokenCache.build(root, episodes(), system)
+    return TokenCache.open(root, system)

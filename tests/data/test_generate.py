@@ -83,6 +83,17 @@ def test_cli_generate_and_describe(tmp_path, capsys):
     assert summary["counts"] == {"barge_in/validation": 2}
     assert summary["per_task"]["barge_in"]["answers"] == 2
     assert "[100000, 200000)" in text  # the split table: validation's seed range
+    # with an experiment: ids per block as its layout cuts them (64 px -> 8x8 VQ codes, 5 speech
+    # embeddings per 1 s block), then its tokenized cache
+    assert main(["data", "describe", str(out), "experiment=ellsa", "data.json=true"]) == 0
+    text = capsys.readouterr().out
+    tokens = json.loads(text[text.index("{\n") :])["tokens"]["barge_in"]
+    assert tokens["image_front/block"] == 64 and tokens["speech_in/block"] == 5
+    assert tokens["text_out/block"] > 0 and tokens["action_out/block"] > 0
+    assert main(["data", "cache", str(out), "experiment=ellsa"]) == 0
+    assert "2 episodes cached" in capsys.readouterr().out
+    (root,) = (out / "cache").iterdir()
+    assert (root / "manifest.json").is_file() and len(list((root / "episodes").glob("*.json"))) == 2
     assert main(["data", "generate", "task=calvin_chain", "episodes=1", f"out={tmp_path}/c"]) == 1
     err = capsys.readouterr().err
     assert "runs on playtable, not env=tabletop" in err
