@@ -76,8 +76,10 @@ def cache_fingerprints(system: System) -> dict[str, Any]:
 
 
 def episode_digest(ep: RecordedEpisode) -> str:
-    """SHA-256 of what identifies an episode cheaply: its meta, step count and audio length."""
-    return fingerprint(ep.meta(), ep.num_frames, len(ep.audio))
+    """SHA-256 of what identifies an episode cheaply: its meta (less the camera map, which a
+    reader that decodes no video leaves out), step count and audio length."""
+    meta = {k: v for k, v in ep.meta().items() if k != "cameras"}
+    return fingerprint(meta, ep.num_frames, len(ep.audio))
 
 
 def _differences(cached: dict[str, Any], current: dict[str, Any]) -> list[str]:

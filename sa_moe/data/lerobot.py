@@ -1070,12 +1070,13 @@ class LeRobotDataset:
 
         state_key / action_key / frame_keys pick a foreign dataset's features (defaults:
         ``observation.state`` else ``state``; ``action`` else ``actions``; every visual
-        feature); ours ignore them. Foreign numeric features other than these come back in
+        feature; ``[]`` decodes no video: what a reader of the token cache needs); ours honour
+        ``frame_keys`` only (feature or frame names). Foreign numeric features other than these come back in
         ``observations`` under their own names.
         """
         row = self._row(i)
         if self.is_ours:
-            return self._our_episode(i, row)
+            return self._our_episode(i, row, frame_keys)
         T = int(row.get("length") or 0)
         table = self._frames_table(i, row) if T else pa.table({})
         if T and table.num_rows != T:
@@ -1141,7 +1142,9 @@ class LeRobotDataset:
             },
         ).validate()
 
-    def _our_episode(self, i: int, row: dict[str, Any]) -> RecordedEpisode:
+    def _our_episode(
+        self, i: int, row: dict[str, Any], frame_keys: Sequence[str] | None = None
+    ) -> RecordedEpisode:
         meta = json.loads(row["sa_moe/meta"])
         T = int(row["length"])
         frames: dict[str, np.ndarray] = {}
@@ -1150,7 +1153,12 @@ class LeRobotDataset:
         if T:
             table = self._frames_table(i, row)
             shapes = self.info["sa_moe"].get("shapes", {})
-            keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+            keys = [
+                k
+                for k, v in self.features.items()
+                if v["dtype"] == "video"
+                and (frame_keys is None or k in frame_keys or k[len(IMAGE_PREFIX) :] in frame_keys)
+            ]
             frames = {
                 k[len(IMAGE_PREFIX) :]: v for k, v in self._frames(i, row, table, keys, T).items()
             }
@@ -1185,7 +1193,7 @@ class LeRobotDataset:
             instruction=meta["instruction"],
             fps=float(meta["fps"]),
             frames=frames,
-            cameras=dict(meta["cameras"]),
+            cameras={r: k for r, k in meta["cameras"].items() if k in frames or not T},
             state=state,
             observations=observations,
             actions=actions,

@@ -48,7 +48,7 @@ blocks; ``acting``: has an acting step), also set on each ``BlockEvents.flags``.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -236,8 +236,11 @@ def describe(ep: RecordedEpisode) -> str:
     return f"episode {ep.task}/{ep.split}/seed {ep.seed}"
 
 
-def plan_episode(ep: RecordedEpisode, system: System) -> EpisodePlan:
-    """Resolve every segment of ``system.layout_for(ep.mode)`` against ``ep`` (no encoding)."""
+def plan_episode(ep: RecordedEpisode, system: System, cached: Collection[str] = ()) -> EpisodePlan:
+    """Resolve every segment of ``system.layout_for(ep.mode)`` against ``ep`` (no encoding).
+
+    cached: segments a token cache supplies: their raw streams need not be in ``ep`` (a reader of
+    the cache decodes no video)."""
     where = describe(ep)
     try:
         layout = system.layout_for(ep.mode)
@@ -274,7 +277,8 @@ def plan_episode(ep: RecordedEpisode, system: System) -> EpisodePlan:
         src = mod.recorded_source(seg, ep.cameras)
         if src is None:
             continue
-        if src.key != AUDIO and src.key not in ep.frames and src.key not in ep.observations:
+        missing = src.key != AUDIO and src.key not in ep.frames and src.key not in ep.observations
+        if missing and seg.name not in cached:
             raise plan._missing(seg, src.key)  # before anything is encoded
         plan.inputs.append((seg, mod, src))
     plan.acting_blocks = _acting_blocks(plan)
@@ -457,16 +461,16 @@ def _cut(
     key: int | None,
     encode_inputs: bool,
 ) -> TrainingExample:
-    plan = plan_episode(ep, system)
-    layout, where = plan.layout, plan.where
     cached: dict[str, dict[int, Frozen]] = {}
     if cache is not None:
         if key is None:
             raise TimelineError(
-                f"{where}: a cache was given without the episode's key; pass key= (the index "
-                "the cache was built with)"
+                f"{describe(ep)}: a cache was given without the episode's key; pass key= (the "
+                "index the cache was built with)"
             )
         cached = cache.episode(key, ep, system)
+    plan = plan_episode(ep, system, cached=set(cached))
+    layout, where = plan.layout, plan.where
     prompt_ids = None
     if layout.prompt is not None:
         if ep.prompt not in system.prompt_ids:

@@ -94,6 +94,19 @@ def test_cli_generate_and_describe(tmp_path, capsys):
     assert "2 episodes cached" in capsys.readouterr().out
     (root,) = (out / "cache").iterdir()
     assert (root / "manifest.json").is_file() and len(list((root / "episodes").glob("*.json"))) == 2
+    # a trainer reading through the cache decodes no video and gets the same blocks
+    from sa_moe.builders import experiment
+    from sa_moe.data.cache import dataset_cache
+    from sa_moe.data.timeline import episode_timeline
+
+    system = experiment("ellsa", parts=("model", "tokenizers", "encoders", "modalities", "layout"))
+    cache = dataset_cache(out, system, build=False)
+    ds = lerobot.LeRobotDataset(out)
+    bare = ds.episode(1, frame_keys=[])
+    assert not bare.frames
+    fast = episode_timeline(bare, system, cache=cache, key=1, encode_inputs=False)
+    full = episode_timeline(ds.episode(1), system, encode_inputs=False)
+    assert [b.content for b in fast.blocks] == [b.content for b in full.blocks]
     assert main(["data", "generate", "task=calvin_chain", "episodes=1", f"out={tmp_path}/c"]) == 1
     err = capsys.readouterr().err
     assert "runs on playtable, not env=tabletop" in err
