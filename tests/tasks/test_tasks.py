@@ -215,3 +215,20 @@ def splits_commands():
     from sa_moe.tasks.manipulation import barge_in_commands
 
     return barge_in_commands()
+
+
+@pytest.mark.parametrize("name,env", TASK_ENVS, ids=[f"{n}-{e}" for n, e in TASK_ENVS])
+def test_test_split_scenarios_draw_only_from_the_test_pools(voice, name, env):
+    from sa_moe.tasks.speech import _qa
+
+    sc = make_task(name, voice, env=env).scenario(SEED["test"], "test")
+    assert splits.split_of_seed(sc.seed) == "test"
+    assert (sc.speaker.voice, sc.speaker.variant) in splits.speaker_pairs("test")
+    if "paraphrase" in sc.fields:  # the test split's instruction form (tabletop: paraphrase 2)
+        assert sc.fields["paraphrase"] == 2
+    if "question_id" in sc.fields:
+        assert sc.fields["question_id"] in {q.id for q in _qa("test")}
+    if name == "asr":
+        from sa_moe.tasks.speech import asr_sentences
+
+        assert sc.fields["reference"] in asr_sentences("test")
