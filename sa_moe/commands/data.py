@@ -86,12 +86,13 @@ def generate_command(cfg: DictConfig, console: Console) -> None:
         params=params,
     )
     workers = data.get("workers", "auto")
+    if workers != "auto":
+        workers = _int(data, "workers", 1)
     console.print(
         f"generating {sum(plan.counts.values())} episodes of {plan.counts} ({split}, env {env}) "
         f"into {out}"
     )
-    generate(out, plan, workers=workers if workers == "auto" else int(workers),
-             progress=bool(data.get("progress", True)))  # fmt: skip
+    generate(out, plan, workers=workers, progress=bool(data.get("progress", True)))
     describe_dataset(out, cfg, console)
 
 

@@ -180,6 +180,8 @@ def generate(
 
     root = Path(out)
     _check_env(plan)
+    for name in plan.counts:  # each task with its parameters, here: a bad one fails before work
+        _task(name, plan.env, plan.params.get(name, {}))
     plan_path = root / PLAN
     if plan_path.is_file():
         old = json.loads(plan_path.read_text())
