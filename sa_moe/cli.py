@@ -231,11 +231,19 @@ def data(cfg: DictConfig) -> None:
     DATA_COMMANDS[str(cfg.data.command)](cfg, _console())
 
 
+def train(cfg: DictConfig) -> None:
+    """``sa-moe train experiment=X train=tiny|stage1|stage2|stage3 out=DIR``: a training run."""
+    from sa_moe.commands.train import train_command
+
+    train_command(cfg, _console())
+
+
 COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "describe": describe,
     "config": show_config,
     "run": run,
     "data": data,
+    "train": train,
 }
 DATA_SUBCOMMANDS = ("generate", "describe", "import", "cache")
 

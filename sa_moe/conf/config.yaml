@@ -10,7 +10,7 @@ defaults:
   - _self_
   - size: tiny
   - layout: ellsa_1s
-  - train: stage2
+  - train: tiny          # the recipe; at size=paper pass train=stage1|stage2|stage3
   - env: tabletop
   - modality@modalities.speech: speech
   - modality@modalities.image: image
@@ -72,6 +72,24 @@ data:
   sample: 20             # describe (with an experiment): episodes per task for token statistics
   key_map: auto          # import: auto | libero_lerobot | libero_openpi
   out_of_range: refuse   # import: actions outside the FAST tokenizer's range: refuse | report
+
+# sa-moe train (sa_moe/commands/train.py, docs/training.md): how to run; the recipe
+# (train=tiny|stage1|stage2|stage3: kinds that train, tasks, optimiser, batch, steps) merges over it
+train:
+  data: []               # datasets to train on: train.data=[DIR,...]; [] = generate into out/data
+  val_data: []           # validation datasets; [] = generated ones get out/data_val (split=validation)
+  episodes: 8            # episodes generated into out/data when train.data is empty
+  val_episodes: 4        # ... and into out/data_val
+  cache: auto            # auto: a TokenCache beside each dataset, built on first use | none
+  init: null             # a training out or checkpoint whose weights start this run (stage 2 from 1)
+  resume: auto           # auto: continue from the last complete checkpoint in out | none | DIR
+  log_every: 1           # a metrics.jsonl line every N steps
+  save_every: 100        # a checkpoint every N steps (and at the last)
+  keep: 2                # checkpoints kept (>= 2)
+  val_every: 50          # val/loss every N steps (and at the last); 0 = never
+  progress: true         # the rich progress bar
+  device: auto           # auto (cuda when available) | cpu | cuda[:N]
+  threads: auto          # intra-op threads: auto (1 on <= 4 cores) | N
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:
