@@ -7,6 +7,9 @@
     sa-moe run experiment=ellsa env=tabletop       a duplex session against a simulator
     sa-moe data generate task=asr episodes=50 out=DIR   task episodes as a LeRobot v3.0 dataset
     sa-moe data describe DIR | sa-moe data import PATH out=DIR
+    sa-moe eval experiment=ellsa episodes=10 out=DIR   the paper's metrics on test episodes
+    sa-moe report RUN_DIR... [out=DIR]             evaluations side by side
+    sa-moe export CKPT out=DIR                     a checkpoint as Hugging Face experts + parts
 
 Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
 ``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry. An sa-moe error
@@ -238,12 +241,49 @@ def train(cfg: DictConfig) -> None:
     train_command(cfg, _console())
 
 
+def export(cfg: DictConfig) -> None:
+    """``sa-moe export CKPT out=DIR``: merge LoRA, write HF experts + parts (safetensors)."""
+    from sa_moe.commands.export import export_command
+
+    export_command(cfg, _console())
+
+
+def export_argv(rest: Sequence[str]) -> list[str]:
+    """``export [CKPT] overrides`` -> Hydra overrides (CKPT becomes ``checkpoint=``; several
+    become a list, which the command refuses naming them)."""
+    paths = [a for a in rest if "=" not in a and not a.startswith("-")]
+    given = [f"'{os.path.abspath(p)}'" for p in paths]
+    ckpt = [f"checkpoint={given[0]}" if len(given) == 1 else f"checkpoint=[{','.join(given)}]"]
+    return (ckpt if given else []) + [a for a in rest if a not in paths]
+
+
+def evaluate(cfg: DictConfig) -> None:
+    """``sa-moe eval experiment=X eval.tasks=[...] episodes=N out=DIR``: the paper's metrics."""
+    from sa_moe.commands.eval import eval_command
+
+    eval_command(cfg, _console())
+
+
+def cmd_report(argv: Sequence[str]) -> int:
+    """``sa-moe report RUN_DIR... [out=DIR]``: evaluations side by side (no Hydra config)."""
+    from sa_moe.commands.report import report_command
+
+    try:
+        report_command(argv, _console())
+    except SaMoeError as exc:
+        print(f"sa-moe report: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
 COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "describe": describe,
     "config": show_config,
     "run": run,
     "data": data,
     "train": train,
+    "export": export,
+    "eval": evaluate,
 }
 DATA_SUBCOMMANDS = ("generate", "describe", "import", "cache")
 
@@ -332,12 +372,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         except SaMoeError as exc:
             print(f"sa-moe plugins: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
+    if name == "report":
+        return cmd_report(rest)
     if name == "data":
         parsed = data_argv(rest)
         if isinstance(parsed, str):
             print(parsed, file=sys.stderr)
             return 2
         return run_hydra_command(name, parsed)
+    if name == "export":
+        rest = export_argv(rest)
     if name in COMMANDS:
         return run_hydra_command(name, rest)
     from sa_moe.registry.errors import did_you_mean

@@ -89,7 +89,7 @@ def _out_dir(cfg: DictConfig) -> Path:
 
 def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     """Build the experiment, run one episode, write episode.json / timeline.png / front.gif."""
-    from sa_moe.build import build
+    from sa_moe.checkpoints import build_with_checkpoint, resolve_checkpoint
 
     console = console or Console(width=140)
     run = cfg.run
@@ -108,8 +108,12 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
             cfg.env.image_size = int(_number(run, "image_size", int))
     from sa_moe.runtime.threads import use_streaming_threads
 
+    def say(msg: str) -> None:
+        console.print(msg, highlight=False, markup=False, soft_wrap=True)
+
+    ckpt = resolve_checkpoint(cfg, notice=lambda msg: say(f"notice: {msg}"))  # before the build
     threads = use_streaming_threads(run.get("threads", "auto"))
-    system = build(cfg)
+    system = build_with_checkpoint(cfg, ckpt, say=say)
     env = system.env
     script = script_from_config(run, env.instruction)
     with warnings.catch_warnings():  # unfed segments: told below, once, as a notice

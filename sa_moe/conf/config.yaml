@@ -52,6 +52,7 @@ voice:
   _plugin_: espeak
 speech_output: null
 out: null                # where a command writes (run: default runs/run/<experiment>-<time>)
+checkpoint: auto         # trained weights: auto (the shipped one, else untrained) | none | DIR (a training out, step or export)
 task: null               # a training/evaluation task (asr, spoken_qa, ...): data.tasks={<task>: 1.0}
 split: null              # train | validation | test | unseen (default data.split)
 episodes: null           # episodes to generate (default data.episodes)
@@ -90,6 +91,7 @@ train:
   progress: true         # the rich progress bar
   device: auto           # auto (cuda when available) | cpu | cuda[:N]
   threads: auto          # intra-op threads: auto (1 on <= 4 cores) | N
+  trust_dcp: false       # load a distributed (DCP, pickled metadata) checkpoint from outside out
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:
@@ -106,6 +108,29 @@ run:
   threads: auto            # intra-op threads: auto (1 on <= 4 cores; robust beside busy processes) | N
   progress: true
   out_dir: null            # alias of `out`
+
+# sa-moe eval (sa_moe/commands/eval.py): test-split episodes of the tasks played live through the
+# duplex session; writes out/episodes/<task>-<i>.json, out/metrics.json, out/report.md, out/plots/
+eval:
+  tasks: null              # eval.tasks=[asr,barge_in]; null = every task of `env` and the speech-only ones
+  split: test              # (top-level split= wins)
+  episodes: 10             # per task (top-level episodes= wins)
+  seed_offset: 0           # episode i has seed split_start + seed_offset + i
+  policy: model            # model | scripted (upper bound) | random | noop (floors)
+  judge: containment       # QA/VQA scorer: containment | package.module:function(answer, accepted)
+  asr_judge: null          # the ASR that transcribes speech output (speech-to-speech: not yet)
+  params: null             # task -> parameters: eval.params={context_vqa: {suites: [long]}}
+  workers: auto            # episode processes (auto: one per core)
+  resume: true             # continue an evaluation of the same plan in `out`
+  max_seconds: null        # cap on each episode's length [s] (quick looks; null: the protocol's)
+  image_size: ${run.image_size}
+  backend: ${run.backend}
+  temperature: ${run.temperature}
+  max_action_tokens: ${run.max_action_tokens}
+  actions_per_second: ${run.actions_per_second}
+  threads: ${run.threads}
+  progress: true
+  plots: true              # out/plots/: rates with intervals, latency histogram, a timeline per task
 
 hydra:
   job:

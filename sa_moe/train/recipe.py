@@ -27,6 +27,8 @@ DECAYS = ("constant", "linear")
 RESUMABLE_CHANGES = (
     "out",
     "run.out_dir",
+    "checkpoint",  # what `sa-moe run` loads; a training run reads train.init
+    "train.trust_dcp",
     "train.max_steps",
     "train.log_every",
     "train.save_every",
@@ -53,6 +55,7 @@ DEFAULTS: dict[str, Any] = {
     "progress": True,
     "device": "auto",
     "threads": "auto",
+    "trust_dcp": False,
     # the recipe (train/*.yaml)
     "stage": None,
     "trainable": [],
