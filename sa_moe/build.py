@@ -35,6 +35,8 @@ from omegaconf import DictConfig, OmegaConf
 from sa_moe.errors import SaMoeError
 from sa_moe.registry import get_plugin_manager
 
+#: sizes: tiny and small build experts from the HF configs in size.models; paper loads paths.*
+SIZES = ("tiny", "small", "paper")
 PARTS = ("model", "tokenizers", "encoders", "modalities", "layout", "env", "voice")
 PLUGIN_KEY, CALL_KEY, REFS_KEY = "_plugin_", "_call_", "_refs_"
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
@@ -48,7 +50,7 @@ class BuildError(SaMoeError, ValueError):
 class ExpertContext:
     """What a registered expert builder gets besides its own parameters.
 
-    size: "tiny" or "paper"; dtype: the size's parameter dtype; paths: ``cfg.paths`` as a dict;
+    size: "tiny", "small" (both built from HF configs) or "paper" (local checkpoints); dtype: the size's parameter dtype; paths: ``cfg.paths`` as a dict;
     experts: the experts built so far, in route order (a builder may match their geometry).
     """
 
@@ -383,8 +385,8 @@ def _plain(node: Any) -> Any:
 # ---------------------------------------------------------------------------- experts
 def _size(cfg: DictConfig) -> tuple[str, torch.dtype]:
     name = str(cfg.size.name)
-    if name not in ("tiny", "paper"):
-        raise BuildError(f"size.name must be 'tiny' or 'paper', got {name!r}")
+    if name not in SIZES:
+        raise BuildError(f"size.name must be one of {', '.join(SIZES)}, got {name!r}")
     dtype = str(cfg.size.get("dtype", "float32"))
     if dtype not in _DTYPES:
         raise BuildError(f"size.dtype {dtype!r} is not one of {sorted(_DTYPES)}")
@@ -421,7 +423,7 @@ def _source_expert(cfg: DictConfig, name: str, node: DictConfig, size: str, dtyp
     models = cfg.size.get("models") or {}
     if source not in models:
         raise BuildError(
-            f"expert {name!r}: size=tiny has no HF config for source {source!r} "
+            f"expert {name!r}: size={size} has no HF config for source {source!r} "
             f"(size.models has {sorted(models)}); add size.models.{source}"
         )
     hf = _plain(models[source])

@@ -3,10 +3,14 @@
     sa-moe train experiment=ellsa train=tiny out=runs/tiny            data generated into out/data
     sa-moe train experiment=ellsa train=stage2 size=paper train.data=[DIR,...] out=DIR
     sa-moe train ... train.resume=auto                                 (the default) continue in out
+    torchrun --nproc_per_node=N -m sa_moe.cli train ... [train.strategy=ddp|fsdp]   N processes
+    sa-moe train -m experiment=ellsa,ellsa_sva train.data=[DIR]       a sweep: a directory per job
 
 This is the one place that reads ``cfg.train`` for the command line; ``sa_moe.train`` receives the
 config. Settings are checked (``Recipe.from_config``) and the resume rule applied before anything
-is built. See ``docs/training.md``.
+is built. Under torchrun (``RANK``/``WORLD_SIZE``/``LOCAL_RANK`` set, a world of more than one)
+the run is a ``sa_moe.train.distributed.DistributedTrainer`` on a process group; rank 0 chooses
+``out``. See ``docs/training.md``.
 """
 
 from __future__ import annotations
@@ -15,9 +19,10 @@ import os
 import time
 from pathlib import Path
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 
+from sa_moe.errors import SaMoeError
 from sa_moe.train.recipe import Recipe, TrainConfigError
 
 
@@ -33,14 +38,24 @@ def _multirun_dir() -> Path | None:
 
 def out_dir(cfg: DictConfig) -> Path:
     """``out`` (or ``run.out_dir``), else the job's directory under ``-m``, else
-    ``runs/train/<experiment>-<time>``; checked writable."""
+    ``runs/train/<experiment>-<time>``; checked writable. Under ``-m`` an ``out`` shared by
+    every job is refused."""
     given = cfg.get("out") or (cfg.get("run") or {}).get("out_dir")
+    job = _multirun_dir()
+    if given and job is not None and not OmegaConf.is_interpolation(cfg, "out"):
+        from hydra.core.hydra_config import HydraConfig
+
+        sweep = HydraConfig.get().sweep.dir
+        raise TrainConfigError(
+            f"out={given} under -m: every job of the sweep would train into it; leave out= away "
+            f"(each job then writes its own Hydra job directory under hydra.sweep.dir={sweep}, "
+            "e.g. hydra.sweep.dir=runs/sweep), or give a per-job out such as "
+            "'out=runs/sweep/${hydra:job.num}'"
+        )
     if given:
         out = Path(str(given))
     else:  # under -m: the Hydra job's own directory, never shared between jobs
-        out = _multirun_dir() or Path(
-            f"runs/train/{cfg.get('name')}-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
+        out = job or Path(f"runs/train/{cfg.get('name')}-{time.strftime('%Y%m%d-%H%M%S')}")
     probe = out
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
@@ -55,18 +70,57 @@ def out_dir(cfg: DictConfig) -> Path:
 
 def train_command(cfg: DictConfig, console: Console | None = None) -> dict:
     """Run ``cfg``'s recipe; returns ``{"out", "step", "metrics"}`` (the last logged line)."""
-    from sa_moe.train.loop import Trainer
+    from sa_moe.train.distributed import DistEnv
 
     console = console or Console(width=140)
     if not cfg.get("name"):
         raise TrainConfigError("sa-moe train needs an experiment: pass experiment=<name>")
-    Recipe.from_config(cfg.train)  # every train.* key checked before anything else
-    out = out_dir(cfg)
-    console.print(
-        f"[bold]train[/] {cfg.name} size={cfg.size.name} stage={cfg.train.get('stage')} -> {out}",
-        highlight=False,
-    )
-    trainer = Trainer(cfg, out, console).setup()
+    recipe = Recipe.from_config(cfg.train)  # every train.* key checked before anything else
+    env = DistEnv.from_environ()
+    if env is None:
+        if recipe.strategy != "auto":
+            console.print(
+                f"notice: train.strategy={recipe.strategy} takes several processes (torchrun "
+                "--nproc_per_node=N -m sa_moe.cli train ...); this run is one process",
+                highlight=False,
+                markup=False,
+            )
+        return _train(cfg, out_dir(cfg), console, None)
+    from sa_moe.train.distributed import broadcast, device_type, process_group
+
+    with process_group(env, device_type(recipe.device)):
+        # rank 0 chooses (and checks) out: a default made of the time could differ per rank
+        chosen = broadcast(_attempt(out_dir, cfg) if env.rank == 0 else None)
+        if isinstance(chosen, SaMoeError):
+            raise chosen
+        return _train(cfg, chosen, console, env)
+
+
+def _attempt(fn, *args):
+    """``fn(*args)``, or the sa-moe error it raised (sent to the other ranks)."""
+    try:
+        return fn(*args)
+    except SaMoeError as exc:
+        return exc
+
+
+def _train(cfg: DictConfig, out: Path, console: Console, env) -> dict:
+    from sa_moe.train.loop import Trainer
+
+    if env is None or env.rank == 0:
+        console.print(
+            f"[bold]train[/] {cfg.name} size={cfg.size.name} stage={cfg.train.get('stage')} "
+            f"-> {out}",
+            highlight=False,
+        )
+    if env is None:
+        trainer = Trainer(cfg, out, console).setup()
+    else:
+        from sa_moe.train.distributed import DistributedTrainer
+
+        trainer = DistributedTrainer(cfg, out, console, env=env).setup()
+        if env.rank:
+            console = Console(quiet=True)
     history = trainer.train()
     last = history[-1] if history else {}
     shown = ", ".join(

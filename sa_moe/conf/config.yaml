@@ -91,6 +91,7 @@ train:
   progress: true         # the rich progress bar
   device: auto           # auto (cuda when available) | cpu | cuda[:N]
   threads: auto          # intra-op threads: auto (1 on <= 4 cores) | N
+  strategy: auto         # under torchrun: auto (= ddp) | ddp | fsdp (FSDP2; DCP checkpoints)
   trust_dcp: false       # load a distributed (DCP, pickled metadata) checkpoint from outside out
 
 # sa-moe run: a duplex session against `env` driven by a spoken script

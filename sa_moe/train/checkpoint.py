@@ -17,6 +17,14 @@ Layout of ``out/checkpoints/`` (safetensors + JSON + YAML only: nothing is unpic
                                    written last
     last                           the step of the newest checkpoint, updated after it is in place
 
+A run of several processes (``sa_moe.train.distributed``) adds ``rng.rank<r>.safetensors`` and
+``rng.rank<r>.json`` per rank ``r > 0`` (rank 0's are the files above) and records
+``distributed: {strategy, world}`` in ``state.json``. With FSDP the sharded weights and optimizer
+state are a ``torch.distributed.checkpoint`` (DCP) directory ``dcp/`` instead of
+``optimizer.safetensors``; ``model.safetensors`` then holds the trained weights gathered on rank 0
+(what ``train.init`` and export read). DCP metadata is pickled: such a checkpoint is local resume
+state, loaded only from the run's own ``out`` (or with ``train.trust_dcp=true``).
+
 A checkpoint is written into ``<step>.tmp/``, renamed to ``<step>/`` (``os.replace``), then
 ``last`` is rewritten, then all but the newest ``keep`` checkpoints are removed. Resuming takes
 the newest checkpoint whose files match its manifest (sizes and SHA-256); one that does not (a
@@ -56,6 +64,8 @@ MODEL, OPTIMIZER, RNG, STATE, CONFIG = (
     "state.json",
     "config.yaml",
 )
+#: the DCP directory of an FSDP checkpoint
+DCP = "dcp"
 
 
 class CheckpointError(SaMoeError, ValueError):
@@ -352,16 +362,9 @@ class Loaded:
     state: dict[str, Any]
 
 
-def save_checkpoint(
-    out: Path,
-    step: int,
-    params: Sequence[TrainParam],
-    optimizer: torch.optim.Optimizer,
-    state: Mapping[str, Any],
-    config_text: str,
-    keep: int,
-) -> Path:
-    """Write checkpoint ``step`` under ``out/checkpoints`` atomically; returns its directory."""
+def begin_checkpoint(out: Path, step: int) -> Path:
+    """The empty ``out/checkpoints/<step>.tmp/`` a checkpoint is written into (stale ``.tmp``
+    directories of an interrupted save removed first)."""
     root = Path(out) / CHECKPOINTS
     root.mkdir(parents=True, exist_ok=True)
     for stale in root.glob("*.tmp"):
@@ -369,23 +372,56 @@ def save_checkpoint(
             shutil.rmtree(stale, ignore_errors=True)
     tmp = root / f"{step}.tmp"
     tmp.mkdir()
-    save_file({tp.name: tp.value().contiguous().cpu() for tp in params}, str(tmp / MODEL))
-    opt_tensors, opt_doc = optimizer_state(optimizer, params)
-    save_file(opt_tensors, str(tmp / OPTIMIZER))
+    return tmp
+
+
+def write_weights(tmp: Path, weights: Mapping[str, torch.Tensor]) -> None:
+    """``model.safetensors``: the trained tensors by ``TrainParam.name``."""
+    save_file({k: v.contiguous().cpu() for k, v in weights.items()}, str(tmp / MODEL))
+
+
+def rng_files(rank: int) -> tuple[str, str | None]:
+    """(tensors file, JSON file or None: in ``state.json``) of rank ``rank``'s RNG states."""
+    return (RNG, None) if rank == 0 else (f"rng.rank{rank}.safetensors", f"rng.rank{rank}.json")
+
+
+def write_rng(tmp: Path, rank: int = 0) -> dict[str, Any]:
+    """Write this process's RNG states as rank ``rank``'s; returns the JSON part (rank 0 keeps it
+    in ``state.json``, other ranks write ``rng.rank<r>.json``)."""
     rng_tensors, rng_doc = rng_state()
-    save_file({k: v.contiguous() for k, v in rng_tensors.items()}, str(tmp / RNG))
-    doc = {
-        **dict(state),
-        "step": int(step),
-        "optimizer": opt_doc,
-        "rng": rng_doc,
-        "rows": {tp.name: tp.rows.tolist() for tp in params if tp.rows is not None},
-    }
-    _write_json(tmp / STATE, doc)
+    tensors, doc = rng_files(rank)
+    save_file({k: v.contiguous() for k, v in rng_tensors.items()}, str(tmp / tensors))
+    if doc is not None:
+        _write_json(tmp / doc, rng_doc)
+    return rng_doc
+
+
+def load_rank_rng(path: Path, rank: int) -> bool:
+    """Restore rank ``rank``'s RNG states from checkpoint ``path``; False when it has none (a
+    checkpoint of fewer ranks)."""
+    tensors, doc = rng_files(rank)
+    if doc is None or not (path / tensors).is_file() or not (path / doc).is_file():
+        return False
+    set_rng_state(load_file(str(path / tensors)), json.loads((path / doc).read_text()))
+    return True
+
+
+def is_dcp(path: Path) -> bool:
+    """Whether checkpoint ``path`` keeps its state in a DCP directory (an FSDP run's)."""
+    return (Path(path) / DCP).is_dir()
+
+
+def finish_checkpoint(
+    out: Path, step: int, tmp: Path, doc: Mapping[str, Any], config_text: str, keep: int
+) -> Path:
+    """Write ``state.json`` (``doc``), ``config.yaml`` and the manifest of every file in ``tmp``
+    (last), rename ``tmp`` to ``<step>``, update ``last`` and keep the newest ``keep``."""
+    root = Path(out) / CHECKPOINTS
+    _write_json(tmp / STATE, dict(doc))
     (tmp / CONFIG).write_text(config_text)
     files = {}
-    for f in sorted(tmp.iterdir()):
-        files[f.name] = {"bytes": f.stat().st_size, "sha256": _sha256(f)}
+    for f in sorted(p for p in tmp.rglob("*") if p.is_file()):
+        files[f.relative_to(tmp).as_posix()] = {"bytes": f.stat().st_size, "sha256": _sha256(f)}
     with open(tmp / MANIFEST, "w") as f:  # last: its presence means the rest is there
         f.write(json.dumps({"format": FORMAT, "step": int(step), "files": files}, indent=1))
         f.flush()
@@ -402,6 +438,31 @@ def save_checkpoint(
     return final
 
 
+def save_checkpoint(
+    out: Path,
+    step: int,
+    params: Sequence[TrainParam],
+    optimizer: torch.optim.Optimizer,
+    state: Mapping[str, Any],
+    config_text: str,
+    keep: int,
+) -> Path:
+    """Write checkpoint ``step`` under ``out/checkpoints`` atomically; returns its directory."""
+    tmp = begin_checkpoint(out, step)
+    write_weights(tmp, {tp.name: tp.value() for tp in params})
+    opt_tensors, opt_doc = optimizer_state(optimizer, params)
+    save_file(opt_tensors, str(tmp / OPTIMIZER))
+    rng_doc = write_rng(tmp)
+    doc = {
+        **dict(state),
+        "step": int(step),
+        "optimizer": opt_doc,
+        "rng": rng_doc,
+        "rows": {tp.name: tp.rows.tolist() for tp in params if tp.rows is not None},
+    }
+    return finish_checkpoint(out, step, tmp, doc, config_text, keep)
+
+
 def load_checkpoint(
     path: Path, params: Sequence[TrainParam], optimizer: torch.optim.Optimizer | None
 ) -> Loaded:
@@ -409,6 +470,12 @@ def load_checkpoint(
     states; returns its ``state.json``. A parameter missing on either side is an error."""
     path = Path(path)
     doc = json.loads((path / STATE).read_text())
+    if is_dcp(path):
+        raise CheckpointError(
+            f"checkpoint {path} was written by FSDP (its state is the DCP directory {DCP}/); "
+            "resume it under torchrun with train.strategy=fsdp, or start a new run from its "
+            f"weights with train.init={path}"
+        )
     weights = load_file(str(path / MODEL))
     names = {tp.name for tp in params}
     missing, extra = sorted(names - set(weights)), sorted(set(weights) - names)
@@ -492,20 +559,28 @@ def read_config(path: Path) -> dict[str, Any]:
 
 __all__ = [
     "CHECKPOINTS",
+    "DCP",
     "FORMAT",
     "CheckpointError",
     "CheckpointWarning",
     "Loaded",
     "ResumeConfigError",
     "atomic_write_text",
+    "begin_checkpoint",
     "checkpoint_steps",
     "config_differences",
     "config_yaml",
     "find_checkpoint",
+    "finish_checkpoint",
+    "is_dcp",
     "load_checkpoint",
+    "load_rank_rng",
     "load_weights",
     "read_config",
     "resolved_config",
+    "rng_files",
     "save_checkpoint",
     "verify",
+    "write_rng",
+    "write_weights",
 ]

@@ -15,10 +15,12 @@ and built with that mode's layout (``system.layout_for``): one model, one vocabu
 3. length bucketing: each run of ``bucket_batches`` batches is sorted by (mode, rows) and cut
    into batches, whose order within the run is shuffled again;
 4. step ``s`` (0-based) is batch ``s % steps_per_epoch`` of epoch ``s // steps_per_epoch``; rank
-   ``r`` of ``world`` takes items ``r, r + world, ...`` of it.
+   ``r`` of ``world`` takes items ``r, r + world, ...`` of it (the global batch is the same for
+   any number of ranks).
 
 So the data position of a run is its step: a resumed run reads the batches the uninterrupted
-run would have read. ``micro_batches`` splits a batch into forwards of one mode each.
+run would have read. ``micro_batches`` splits a batch into forwards of one mode each;
+``rank_micro_batches`` splits a rank's share so that every rank runs as many forwards.
 """
 
 from __future__ import annotations
@@ -76,7 +78,8 @@ class EpisodeSet:
 
     tasks: keep only these tasks (None: all); cache: read through each dataset's ``TokenCache``
     (built beside it on first use; a dataset that is not writable is read without one);
-    keep: converted examples held in memory. ``refs`` is the index; ``example(i)`` the
+    keep: converted examples held in memory; build_cache: build a missing cache (False: open
+    what another process built, or read without one). ``refs`` is the index; ``example(i)`` the
     ``TrainingExample`` of ``refs[i]``.
     """
 
@@ -89,6 +92,7 @@ class EpisodeSet:
         cache: bool = True,
         keep: int = 256,
         notice: Any = None,
+        build_cache: bool = True,
     ) -> None:
         from sa_moe.data.lerobot import LeRobotDataset
 
@@ -96,6 +100,7 @@ class EpisodeSet:
         self.roots = [Path(r) for r in roots]
         self.keep = max(1, int(keep))
         self._notice = notice or (lambda msg: None)
+        self._build_cache = bool(build_cache)
         self.datasets = [LeRobotDataset(r) for r in self.roots]  # a bad path fails here, early
         self.caches: list[Any] = []
         for root in self.roots:
@@ -124,12 +129,17 @@ class EpisodeSet:
             )
 
     def _open_cache(self, root: Path) -> Any:
-        from sa_moe.data.cache import dataset_cache
+        from sa_moe.data.cache import TokenCacheError, dataset_cache
 
         try:
             with kept_rng():
-                return dataset_cache(root, self.system)
+                return dataset_cache(root, self.system, build=self._build_cache)
         except OSError as exc:  # a read-only dataset: no cache, same examples
+            self._notice(f"no token cache for {root} ({exc}); episodes are tokenized at load")
+            return None
+        except TokenCacheError as exc:  # not built by the process that builds it
+            if self._build_cache:
+                raise
             self._notice(f"no token cache for {root} ({exc}); episodes are tokenized at load")
             return None
 
@@ -241,7 +251,10 @@ class BatchSampler:
             )
         if self.batch_size % self.world:
             raise TrainDataError(
-                f"train.batch_size={self.batch_size} does not split over {self.world} ranks"
+                f"train.batch_size={self.batch_size} does not split over {self.world} ranks; "
+                f"choose a multiple of {self.world} (e.g. train.batch_size="
+                f"{self.batch_size + self.world - self.batch_size % self.world}) or another "
+                "number of processes"
             )
         self._epochs: OrderedDict[int, list[list[int]]] = OrderedDict()
 
@@ -277,10 +290,14 @@ class BatchSampler:
         """(epoch, batch offset in it) of 0-based ``step``."""
         return divmod(int(step), self.steps_per_epoch)
 
+    def global_batch(self, step: int) -> list[int]:
+        """The ref indices of 0-based ``step``, every rank's."""
+        epoch, offset = self.position(step)
+        return self.epoch(epoch)[offset]
+
     def batch(self, step: int) -> list[int]:
         """The ref indices of 0-based ``step`` that are this rank's."""
-        epoch, offset = self.position(step)
-        return self.epoch(epoch)[offset][self.rank :: self.world]
+        return self.global_batch(step)[self.rank :: self.world]
 
 
 def micro_batches(refs: Sequence[EpisodeRef], batch: Sequence[int], size: int) -> list[list[int]]:
@@ -294,6 +311,27 @@ def micro_batches(refs: Sequence[EpisodeRef], batch: Sequence[int], size: int) -
         items = sorted(by_mode[mode], key=lambda i: (-refs[i].rows, i))
         out += [items[k : k + size] for k in range(0, len(items), size)]
     return out
+
+
+def rank_micro_batches(
+    refs: Sequence[EpisodeRef], batch: Sequence[int], size: int, rank: int, world: int
+) -> list[list[int]]:
+    """Rank ``rank``'s share of the global ``batch`` (items ``rank, rank + world, ...``) as
+    ``micro_batches``, its largest ones halved until it has as many as the rank with the most.
+
+    Every rank then runs the same number of forwards and backwards, so their collectives pair up
+    (a rank whose share mixes modes needs more forwards). Always possible: a rank's share has
+    ``len(batch) / world`` items and a micro-batch at least one.
+    """
+    mine = micro_batches(refs, batch[rank::world], size)
+    most = max(len(micro_batches(refs, batch[r::world], size)) for r in range(world))
+    while len(mine) < most:
+        k = max(range(len(mine)), key=lambda j: (len(mine[j]), -j))
+        if len(mine[k]) < 2:  # shares of unequal size (a batch that does not split evenly)
+            break
+        half = (len(mine[k]) + 1) // 2
+        mine[k : k + 1] = [mine[k][:half], mine[k][half:]]
+    return mine
 
 
 def generate_dataset(
@@ -323,4 +361,5 @@ __all__ = [
     "generate_dataset",
     "kept_rng",
     "micro_batches",
+    "rank_micro_batches",
 ]

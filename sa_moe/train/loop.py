@@ -156,7 +156,12 @@ class Trainer:
     """One training run into ``out`` (see the module docstring for the lifecycle).
 
     on_step: called with each step's metrics (after logging and saving), e.g. by tests.
+    ``rank``, ``world``, ``_barrier``, ``_select_device``, ``_parallelize`` and ``_load`` are the
+    single-process side of what ``sa_moe.train.distributed.DistributedTrainer`` overrides.
     """
+
+    rank: int = 0
+    world: int = 1
 
     def __init__(
         self,
@@ -174,6 +179,25 @@ class Trainer:
         self.step = 0
         self.history: list[dict[str, Any]] = []
         self.resumed_from: Path | None = None
+
+    # ---- what several processes change ------------------------------------------------------
+    @property
+    def is_main(self) -> bool:
+        """Whether this process writes the run's files (rank 0)."""
+        return self.rank == 0
+
+    def _barrier(self) -> None:
+        """Wait for every rank (one process: nothing to wait for)."""
+
+    def _select_device(self, name: str) -> torch.device:
+        return _device(name)
+
+    def _parallelize(self) -> None:
+        """Wrap the model for several processes, before the optimiser (one process: nothing)."""
+
+    def _load(self, path: Path) -> ckpt.Loaded:
+        """Restore checkpoint ``path`` into the trained parameters and the optimiser."""
+        return ckpt.load_checkpoint(path, self.params, self.optimizer)
 
     # ---- setup ------------------------------------------------------------------------------
     def notice(self, msg: str) -> None:
@@ -233,9 +257,10 @@ class Trainer:
                     f"train.init={r.init} holds no complete checkpoint; give a training out or "
                     "one of its checkpoints/<step> directories"
                 )
-        ckpt.atomic_write_text(self.out / CONFIG, self.config_text)
+        if self.is_main:
+            ckpt.atomic_write_text(self.out / CONFIG, self.config_text)
         self.threads = use_streaming_threads(r.threads)
-        self.device = _device(r.device)
+        self.device = self._select_device(r.device)
         self.autocast = r.precision == "bf16" and self.device.type == "cuda"
         if r.precision == "bf16" and not self.autocast:
             self.notice("train.precision=bf16 runs in fp32 on CPU (bf16 autocast is for CUDA)")
@@ -258,6 +283,7 @@ class Trainer:
             m.to(self.device)
 
         self._data()
+        self._parallelize()
         self.optimizer = torch.optim.AdamW(
             optimizer_groups(self.params, r.weight_decay),
             lr=r.schedule.lr_at(1),
@@ -267,7 +293,7 @@ class Trainer:
         metrics = self.out / METRICS
         if found is not None:
             path, _ = found
-            loaded = ckpt.load_checkpoint(path, self.params, self.optimizer)
+            loaded = self._load(path)
             self._check_position(loaded)
             self.step = loaded.step
             self.resumed_from = path
@@ -276,10 +302,11 @@ class Trainer:
                 for line in metrics.read_text().splitlines():
                     if line.strip() and json.loads(line).get("step", 0) <= self.step:
                         kept.append(line)
-            ckpt.atomic_write_text(metrics, "".join(k + "\n" for k in kept))
+            if self.is_main:
+                ckpt.atomic_write_text(metrics, "".join(k + "\n" for k in kept))
             self.history = [json.loads(k) for k in kept]
             self.console.print(f"resumed from {path} (step {self.step})", highlight=False)
-        else:
+        elif self.is_main:
             ckpt.atomic_write_text(metrics, "")
         self.step_first = self.step + 1
         return self
@@ -304,18 +331,30 @@ class Trainer:
                 f"generating {r.episodes} training episodes of {r.tasks} into {self.out / 'data'}",
                 highlight=False,
             )
-            roots = [str(generate_dataset(self.out / "data", r.tasks, r.episodes, "train", **gen))]
-            if not val_roots and r.val_episodes > 0:
-                val_roots = [
-                    str(
-                        generate_dataset(
-                            self.out / "data_val", r.tasks, r.val_episodes, "validation", **gen
-                        )
+            roots = [str(self.out / "data")]
+            val = not val_roots and r.val_episodes > 0
+            if val:
+                val_roots = [str(self.out / "data_val")]
+            if self.is_main:  # one process generates; the others read what it wrote
+                generate_dataset(self.out / "data", r.tasks, r.episodes, "train", **gen)
+                if val:
+                    generate_dataset(
+                        self.out / "data_val", r.tasks, r.val_episodes, "validation", **gen
                     )
-                ]
+            self._barrier()
         tasks = list(r.tasks) if r.tasks else None
+        # rank 0 builds the token caches; the others open them after it
         cache = r.cache == "auto"
-        self.data = EpisodeSet(roots, self.system, tasks=tasks, cache=cache, notice=self.notice)
+        if not self.is_main:
+            self._barrier()
+        self.data = EpisodeSet(
+            roots,
+            self.system,
+            tasks=tasks,
+            cache=cache,
+            notice=self.notice,
+            build_cache=self.is_main,
+        )
         if self.data.dropped:
             self.notice(f"episodes of tasks not in train.tasks are skipped: {self.data.dropped}")
         counts = self.data.task_counts()
@@ -324,10 +363,19 @@ class Trainer:
             if lacking:
                 self.notice(f"train.tasks names {lacking}, which the data does not hold")
         self.val = (
-            EpisodeSet(val_roots, self.system, tasks=tasks, cache=cache, notice=self.notice)
+            EpisodeSet(
+                val_roots,
+                self.system,
+                tasks=tasks,
+                cache=cache,
+                notice=self.notice,
+                build_cache=self.is_main,
+            )
             if val_roots
             else None
         )
+        if self.is_main:
+            self._barrier()
         if self.val is None and r.val_every:
             self.notice("no validation data (train.val_data): no val/loss")
         self.sampler = BatchSampler(
@@ -336,6 +384,8 @@ class Trainer:
             seed=int(cfg.get("seed") or 0),
             weights=r.tasks,
             bucket_batches=r.bucket_batches,
+            rank=self.rank,
+            world=self.world,
         )
         self.console.print(
             f"data: {len(self.data)} episodes {counts}, {self.sampler.steps_per_epoch} steps per "
@@ -465,6 +515,8 @@ class Trainer:
         )
 
     def _log(self, metrics: dict[str, Any]) -> None:
+        if not self.is_main:
+            return
         with open(self.out / METRICS, "a") as f:
             f.write(json.dumps(metrics) + "\n")
             f.flush()

@@ -22,6 +22,8 @@ from sa_moe.errors import SaMoeError
 from sa_moe.model.lora import KINDS, UnknownKindError, check_kinds
 
 PRECISIONS = ("fp32", "bf16")
+#: train.strategy under torchrun (several processes); one process always runs alone
+STRATEGIES = ("auto", "ddp", "fsdp")
 DECAYS = ("constant", "linear")
 #: config keys that may change when a run resumes (everything else must match)
 RESUMABLE_CHANGES = (
@@ -37,6 +39,7 @@ RESUMABLE_CHANGES = (
     "train.resume",
     "train.threads",
     "train.val_every",
+    "train.strategy",
 )
 #: every key of ``cfg.train`` with its default (a recipe that leaves one out gets this)
 DEFAULTS: dict[str, Any] = {
@@ -55,6 +58,7 @@ DEFAULTS: dict[str, Any] = {
     "progress": True,
     "device": "auto",
     "threads": "auto",
+    "strategy": "auto",
     "trust_dcp": False,
     # the recipe (train/*.yaml)
     "stage": None,
@@ -156,6 +160,8 @@ class Recipe:
     progress: bool
     device: str
     threads: int | str
+    strategy: str = "auto"
+    trust_dcp: bool = False
     stage: int | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -268,6 +274,12 @@ class Recipe:
         device = str(t["device"])
         if not (device in ("auto", "cpu") or device == "cuda" or device.startswith("cuda:")):
             raise TrainConfigError(f"train.device={device!r}; choose auto, cpu, cuda or cuda:N")
+        strategy = str(t["strategy"])
+        if strategy not in STRATEGIES:
+            raise TrainConfigError(
+                f"train.strategy={strategy!r}; choose one of {', '.join(STRATEGIES)} (auto: DDP "
+                "under torchrun; docs/training.md)"
+            )
         return cls(
             trainable=tuple(trainable),
             frozen=tuple(frozen),
@@ -296,6 +308,8 @@ class Recipe:
             progress=bool(t["progress"]),
             device=device,
             threads=threads,
+            strategy=strategy,
+            trust_dcp=bool(t["trust_dcp"]),
             stage=None if t["stage"] is None else int(t["stage"]),
             raw=t,
         )
@@ -389,6 +403,7 @@ def _tasks(value: Any) -> dict[str, float] | None:
 __all__ = [
     "DEFAULTS",
     "RESUMABLE_CHANGES",
+    "STRATEGIES",
     "Recipe",
     "Schedule",
     "TrainConfigError",
