@@ -213,7 +213,7 @@ def test_dcp_directory_needs_trust_and_the_runs_own_out(trained, tmp_path) -> No
         dcp.save({f"model.{k}": v for k, v in saved.items()}, checkpoint_id=str(step))
     shutil.copy(trained.out / "checkpoints" / "3" / "config.yaml", out / "config.yaml")
     assert (step / ".metadata").is_file()
-    base = ["experiment=ellsa", f"checkpoint={out}", "+train.trust_dcp=true"]
+    base = ["experiment=ellsa", f"checkpoint={out}", "train.trust_dcp=true"]
     with pytest.raises(UntrustedCheckpointError, match="train.trust_dcp=true") as info:
         resolve_checkpoint(compose(base[:2]))
     assert "pickled" in str(info.value)
