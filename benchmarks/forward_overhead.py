@@ -3,9 +3,13 @@
 Measures, interleaved in one process (median of repeats): the SA-MoE forward of two experts routed
 in the ELLSA block pattern, the dense HF ``LlamaModel`` forward over the same T, and the authors'
 "every expert on every token, then slice" reference. Same for a training step (forward + backward).
+Then three rows of other families, each pair against the dense HF model of its second (majority)
+expert: a Llama + Gemma pair (one SDPA call, two softmax scales folded into q), a Llama +
+Mistral pair with a sliding window of T/4 (an explicit windowed mask), and a Llama + Gemma2 pair
+(soft-capped logits: the eager fallback, against HF's eager Gemma2, which has no SDPA path).
 Prints ``samoe_over_dense`` / ``reference_over_dense`` ratios; last line ``name: value``.
 
-    python benchmarks/forward_overhead.py [--seq 1024] [--repeats 7] [--threads 2]
+    python benchmarks/forward_overhead.py [--seq 1024] [--repeats 7] [--threads 2] [--no-rows]
 """
 
 from __future__ import annotations
@@ -16,7 +20,16 @@ import time
 
 import torch
 import torch.nn.functional as F
-from transformers import LlamaConfig, LlamaModel
+from transformers import (
+    Gemma2Config,
+    Gemma2Model,
+    GemmaConfig,
+    GemmaModel,
+    LlamaConfig,
+    LlamaModel,
+    MistralConfig,
+    MistralModel,
+)
 
 from sa_moe.model import Expert, SAMoE
 from sa_moe.model.attention import apply_rope
@@ -66,11 +79,59 @@ def timeit(fn, sink):
     return out
 
 
+def family_rows(cfg: dict, ids: torch.Tensor, route: torch.Tensor, repeats: int) -> dict:
+    """{row: (samoe ms, dense ms, train samoe ms, train dense ms)} for the other families."""
+    T = ids.shape[1]
+    speech = Expert.from_config("speech", LlamaConfig(**cfg, rope_theta=500000.0))
+    gemma = dict(cfg, head_dim=cfg["hidden_size"] // cfg["num_attention_heads"])
+    pairs = {
+        "gemma_llama": (GemmaConfig(**gemma), GemmaModel),
+        "windowed_mistral": (MistralConfig(**cfg, sliding_window=T // 4), MistralModel),
+        "gemma2_softcap": (
+            Gemma2Config(**gemma, sliding_window=T // 4, query_pre_attn_scalar=48),
+            Gemma2Model,
+        ),
+    }
+    rows = {}
+    for row, (hf_cfg, dense_cls) in pairs.items():
+        action = Expert.from_config("action", hf_cfg)
+        model = SAMoE([speech, action])
+        dense_cfg = hf_cfg.__class__(**hf_cfg.to_dict())
+        dense_cfg._attn_implementation = action.architecture.attn_implementation
+        dense = dense_cls(dense_cfg).float()
+        runs = {
+            "samoe": lambda m=model: m(ids, route, return_logits=False).hidden_states,
+            "dense": lambda d=dense: [d(input_ids=ids).last_hidden_state],
+        }
+        fwd = {k: [] for k in runs}
+        train = {k: [] for k in runs}
+        with torch.no_grad():
+            for fn in runs.values():
+                fn()
+            for _ in range(repeats):
+                for k, fn in runs.items():
+                    timeit(fn, fwd[k])
+        for p in list(model.parameters()) + list(dense.parameters()):
+            p.requires_grad_(True)
+        for _ in range(repeats):
+            for k, fn in runs.items():
+                t0 = time.perf_counter()
+                sum(o.float().pow(2).mean() for o in fn()).backward()
+                train[k].append(time.perf_counter() - t0)
+            model.zero_grad(set_to_none=True)
+            dense.zero_grad(set_to_none=True)
+        med = {k: statistics.median(v) * 1e3 for k, v in fwd.items()}
+        medt = {k: statistics.median(v) * 1e3 for k, v in train.items()}
+        rows[row] = (med["samoe"], med["dense"], medt["samoe"], medt["dense"])
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seq", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-rows", action="store_true", help="skip the other families' rows")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -134,6 +195,14 @@ def main() -> None:
     print(f"reference_over_dense: {med['reference'] / med['dense']:.3f}")
     print(f"train_reference_over_dense: {medt['reference'] / medt['dense']:.3f}")
     print(f"train_samoe_over_dense: {medt['samoe'] / medt['dense']:.3f}")
+    if not args.no_rows:
+        for row, (s, d, ts, td) in family_rows(cfg, ids, route, args.repeats).items():
+            print(
+                f"{row}: forward ms samoe {s:.1f} dense {d:.1f}; train step ms samoe {ts:.1f} "
+                f"dense {td:.1f}"
+            )
+            print(f"{row}_over_dense: {s / d:.3f}")
+            print(f"train_{row}_over_dense: {ts / td:.3f}")
     print(f"samoe_over_dense: {med['samoe'] / med['dense']:.3f}")
 
 

@@ -1,31 +1,23 @@
-"""Expert: one decoder-only Hugging Face model of the Llama family, taken apart into the pieces
-SA-MoE needs (embeddings, decoder layers, rotary embedding, final norm, LM head)."""
+"""Expert: one decoder-only Hugging Face model, taken apart through its family's architecture
+adapter (``sa_moe.architectures``) into the pieces SA-MoE needs (embeddings, per-layer norms and
+projections, rotary tables, final norm, LM head)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 from transformers import AutoConfig, AutoModelForCausalLM, PretrainedConfig, PreTrainedModel
 
-from sa_moe.errors import SaMoeError
+from sa_moe.architectures.base import UnsupportedExpertError
 
-_LAYER_PARTS = (
-    "self_attn.q_proj",
-    "self_attn.k_proj",
-    "self_attn.v_proj",
-    "self_attn.o_proj",
-    "mlp",
-    "input_layernorm",
-    "post_attention_layernorm",
-)
+if TYPE_CHECKING:
+    from sa_moe.architectures.base import Architecture
 
-
-class UnsupportedExpertError(SaMoeError, TypeError):
-    """The HF model lacks a piece SA-MoE needs (e.g. a decoder layer without ``self_attn.q_proj``)."""
+__all__ = ["Expert", "Geometry", "UnsupportedExpertError"]
 
 
 @dataclass(frozen=True)
@@ -38,13 +30,16 @@ class Geometry:
     head_dim: int
 
 
-def _causal_lm_class(config: PretrainedConfig) -> type[PreTrainedModel] | None:
-    """Classes AutoModelForCausalLM does not map from a text config (Emu3's text model)."""
-    import transformers
+def _find_architecture(config: PretrainedConfig, where: str) -> Architecture:
+    """The adapter registered for ``config.model_type`` (the one registry lookup of the core,
+    made through ``sa_moe.architectures``; hand ``architecture=`` to skip it). A refusal names
+    ``where`` (the expert) first."""
+    from sa_moe.architectures import architecture_for
 
-    if type(config).__name__ == "Emu3TextConfig":
-        return transformers.Emu3ForCausalLM
-    return None
+    try:
+        return architecture_for(config)
+    except UnsupportedExpertError as exc:
+        raise type(exc)(f"{where}: {exc}") from None
 
 
 def _get(module: nn.Module, dotted: str) -> Any:
@@ -57,23 +52,34 @@ def _get(module: nn.Module, dotted: str) -> Any:
 
 
 class Expert(nn.Module):
-    """One decoder of the Llama family (Llama, Qwen2, Mistral, Emu3's text model, ...).
+    """One HF decoder (Llama, Qwen2/3, Mistral, Gemma 1-3, Phi-3, OLMo2, Granite, Cohere, Emu3's
+    text model, Starcoder2, SmolLM3, or any family a plugin adds an adapter for).
 
     The wrapped ``transformers`` causal LM keeps its own modules and state dict; the expert only
-    holds references to them, so ``save_pretrained`` of ``expert.hf_model`` still works.
+    holds references to them, so ``save_pretrained`` of ``expert.hf_model`` still works and the
+    parameter names stay HF's. ``architecture`` is the family's adapter; when None it is looked
+    up by ``hf_model.config.model_type`` (a family without one is refused by name).
     """
 
-    def __init__(self, name: str, hf_model: PreTrainedModel, tokenizer: Any = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        hf_model: PreTrainedModel,
+        tokenizer: Any = None,
+        *,
+        architecture: Architecture | None = None,
+    ) -> None:
         super().__init__()
         self.name = name
         self.hf_model = hf_model
         self.tokenizer = tokenizer
         where = f"expert {name!r} ({type(hf_model).__name__})"
+        self.architecture = architecture or _find_architecture(hf_model.config, where)
         decoder = hf_model.get_decoder() if hasattr(hf_model, "get_decoder") else None
         if decoder is None or not hasattr(decoder, "layers"):
             raise UnsupportedExpertError(
                 f"{where}: no decoder with `.layers` (get_decoder()); SA-MoE needs a decoder-only "
-                "causal LM of the Llama family"
+                "causal LM"
             )
         for piece, obj in (
             ("rotary embedding (decoder.rotary_emb)", getattr(decoder, "rotary_emb", None)),
@@ -83,22 +89,15 @@ class Expert(nn.Module):
         ):
             if obj is None:
                 raise UnsupportedExpertError(f"{where}: missing the {piece}")
+        parts = self.architecture.layer_parts
         for i, layer in enumerate(decoder.layers):
-            for part in _LAYER_PARTS:
+            for part in parts:
                 if _get(layer, part) is None:
                     raise UnsupportedExpertError(
-                        f"{where}: decoder layer {i} has no `{part}`; SA-MoE needs layers that "
-                        f"expose {', '.join(_LAYER_PARTS)}"
+                        f"{where}: decoder layer {i} has no `{part}`; the "
+                        f"{self.architecture.family!r} adapter needs layers that expose "
+                        f"{', '.join(parts)}"
                     )
-        cfg = hf_model.config
-        if getattr(cfg, "use_sliding_window", False) or (
-            getattr(cfg, "sliding_window", None) and type(cfg).__name__ == "MistralConfig"
-        ):
-            raise UnsupportedExpertError(
-                f"{where}: sliding-window attention (sliding_window={cfg.sliding_window}) is not "
-                "supported; set `sliding_window=None` in the config (SA-MoE uses full causal "
-                "attention over the shared sequence)"
-            )
         # The decoder's modules are reached through properties (not registered twice), so the
         # state dict stays exactly the HF model's under `hf_model.`.
         self.added_tokens: dict[str, int] = {}
@@ -124,28 +123,43 @@ class Expert(nn.Module):
     # ---- construction -------------------------------------------------------------------------
     @classmethod
     def from_config(
-        cls, name: str, hf_config: PretrainedConfig, tokenizer: Any = None, seed: int | None = None
+        cls,
+        name: str,
+        hf_config: PretrainedConfig,
+        tokenizer: Any = None,
+        seed: int | None = None,
+        *,
+        architecture: Architecture | None = None,
     ) -> Expert:
         """Build an expert with random weights from a ``transformers`` config (tiny experts)."""
+        arch = architecture or _find_architecture(hf_config, f"expert {name!r}")
         if seed is not None:
             torch.manual_seed(seed)
-        hf_config._attn_implementation = "sdpa"
-        cls_ = _causal_lm_class(hf_config)
+        hf_config._attn_implementation = arch.attn_implementation
+        cls_ = arch.causal_lm_class()
         model = (
             cls_._from_config(hf_config)
             if cls_ is not None
             else AutoModelForCausalLM.from_config(hf_config)
         )
-        return cls(name, model.float().eval(), tokenizer)
+        return cls(name, model.float().eval(), tokenizer, architecture=arch)
 
     @classmethod
     def from_pretrained(
-        cls, name: str, path: str | Path, *, tokenizer: Any = None, **kwargs: Any
+        cls,
+        name: str,
+        path: str | Path,
+        *,
+        tokenizer: Any = None,
+        architecture: Architecture | None = None,
+        **kwargs: Any,
     ) -> Expert:
         """Load an expert from a local ``save_pretrained`` directory (never from a hub).
 
-        ``kwargs`` go to ``AutoModelForCausalLM.from_pretrained`` (e.g. ``dtype=torch.bfloat16``).
-        If the directory holds a tokenizer and ``tokenizer`` is None, it is loaded too.
+        The family's adapter is found by the config's ``model_type`` (or given as
+        ``architecture``) before any weight is read, so an unsupported family or flag fails
+        fast. ``kwargs`` go to the HF ``from_pretrained`` (e.g. ``dtype=torch.bfloat16``). If the
+        directory holds a tokenizer and ``tokenizer`` is None, it is loaded too.
         """
         path = Path(path)
         if not (path / "config.json").is_file():
@@ -154,14 +168,15 @@ class Expert(nn.Module):
                 "point to a local checkpoint directory (hub downloads are not used)"
             )
         config = AutoConfig.from_pretrained(path, local_files_only=True)
-        kwargs.setdefault("attn_implementation", "sdpa")
-        loader = _causal_lm_class(config) or AutoModelForCausalLM
+        arch = architecture or _find_architecture(config, f"expert {name!r} ({path})")
+        kwargs.setdefault("attn_implementation", arch.attn_implementation)
+        loader = arch.causal_lm_class() or AutoModelForCausalLM
         model = loader.from_pretrained(path, config=config, local_files_only=True, **kwargs)
         if tokenizer is None and (path / "tokenizer_config.json").is_file():
             from transformers import AutoTokenizer
 
             tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
-        return cls(name, model.eval(), tokenizer)
+        return cls(name, model.eval(), tokenizer, architecture=arch)
 
     def save_pretrained(self, path: str | Path) -> None:
         """Save weights, config (and tokenizer, if any) in HF format."""
@@ -188,7 +203,26 @@ class Expert(nn.Module):
 
     @property
     def lm_head(self) -> nn.Linear:
+        """The bare LM head; use ``logits`` for the family's logits (scaling, soft-capping)."""
         return self.hf_model.get_output_embeddings()
+
+    # ---- the family's pieces (through the adapter) --------------------------------------------
+    def embed(self, ids: torch.Tensor) -> torch.Tensor:
+        """ids [N] -> input vectors [N, hidden] (the family's embedding scaling included)."""
+        return self.architecture.embed(self.hf_model, ids)
+
+    def final_norm(self, h: torch.Tensor) -> torch.Tensor:
+        """Last hidden states [N, hidden] -> after the decoder's final norm."""
+        return self.architecture.final_norm(self.hf_model, h)
+
+    def logits(self, h: torch.Tensor) -> torch.Tensor:
+        """Final-normed hidden states [N, hidden] -> logits [N, vocab], as the HF model's."""
+        return self.architecture.logits(self.hf_model, h)
+
+    def lora_target_modules(self, targets: list[str]) -> list[str]:
+        """Logical LoRA targets (q, k, v, o, mlp) -> this family's module names (Phi-3: the fused
+        ``qkv_proj``); module names pass through unchanged."""
+        return self.architecture.lora_targets(list(targets))
 
     @property
     def geometry(self) -> Geometry:
@@ -263,7 +297,8 @@ class Expert(nn.Module):
     def extra_repr(self) -> str:
         g = self.geometry
         return (
-            f"name={self.name!r}, arch={type(self.hf_model).__name__}, hidden={self.hidden_size}, "
+            f"name={self.name!r}, arch={type(self.hf_model).__name__}, "
+            f"adapter={type(self.architecture).__name__}, hidden={self.hidden_size}, "
             f"layers={g.num_hidden_layers}, heads={g.num_attention_heads}/{g.num_key_value_heads}, "
             f"head_dim={g.head_dim}, vocab={self.vocab_size}"
         )

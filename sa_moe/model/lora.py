@@ -74,9 +74,10 @@ def apply_lora(
 ) -> Expert:
     """Inject LoRA adapters (B zero-initialised, so the output is unchanged) into ``expert``'s
     decoder layers in place. Paper: r=256, alpha=256, dropout 0.05 on q, k, v."""
-    cfg = LoraConfig(
-        r=r, lora_alpha=alpha, lora_dropout=dropout, target_modules=list(target_modules)
-    )
+    targets = list(target_modules)
+    if hasattr(expert, "lora_target_modules"):  # logical targets -> this family's module names
+        targets = expert.lora_target_modules(targets)
+    cfg = LoraConfig(r=r, lora_alpha=alpha, lora_dropout=dropout, target_modules=targets)
     inject_adapter_in_model(cfg, expert.decoder, adapter_name=adapter_name)
     return expert
 

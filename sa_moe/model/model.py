@@ -94,6 +94,20 @@ class SAMoE(nn.Module):
             capacity=capacity,
         )
 
+    def evict_out_of_window(self, cache: UnifiedKVCache) -> int:
+        """Drop the cached rows that no later query can see; returns how many were removed.
+
+        Only when every layer of every expert has a sliding window: positions only grow, so a
+        row at position p is invisible to every query at ``cache.next_position`` or later once
+        ``next_position - p >= `` the largest window. With any full-attention layer, nothing is
+        dropped (0).
+        """
+        windows = [s.window for e in self.experts for s in e.architecture.layers]
+        if not windows or any(w is None for w in windows):
+            return 0
+        widest = max(windows)
+        return cache.evict(lambda m: cache.next_position[:, None] - m.position < widest)
+
     # ---- forward ------------------------------------------------------------------------------
     def _check_inputs(self, ids, positions, mask, labels, cache, update_cache) -> None:
         """Refuse inputs that would run and be wrong (before any compute)."""
@@ -188,7 +202,7 @@ class SAMoE(nn.Module):
         flat_ids = input_ids.reshape(-1)
         flat_pos = position_ids.reshape(-1)
 
-        hidden, rope = [], []
+        hidden, tables = [], []
         for e, (expert, idx) in enumerate(zip(self.experts, routing.index, strict=True)):
             ids_e = flat_ids.index_select(0, idx)
             emb_e = None if embed_mask is None else embed_mask.reshape(-1).index_select(0, idx)
@@ -202,12 +216,17 @@ class SAMoE(nn.Module):
                     f"vocabulary [0, {expert.vocab_size}); route each token to the expert whose "
                     "vocabulary it uses"
                 )
-            h = expert.embed_tokens(ids_e)
+            h = expert.embed(ids_e)
             if emb_e is not None:
                 h = self._insert_embeds(h, e, emb_e, embeds)
+            h = expert.architecture.embed_inputs(expert.hf_model, h)
             hidden.append(h)
-            cos, sin = expert.rotary(h, flat_pos.index_select(0, idx)[None])
-            rope.append((cos[0, :, None].to(h.dtype), sin[0, :, None].to(h.dtype)))
+            # rope tables per kind (layer type), from the expert's own rotary module
+            tables.append(
+                expert.architecture.rope(expert.hf_model, h, flat_pos.index_select(0, idx))
+                if routing.counts[e]
+                else {}
+            )
 
         valid = (
             torch.ones(bsz, seq, dtype=torch.bool, device=dev)
@@ -219,27 +238,43 @@ class SAMoE(nn.Module):
         write = cache is not None and update_cache and not cache.read_only
         dropout = float(getattr(self.experts[0].config, "attention_dropout", 0.0) or 0.0)
         dropout = dropout if self.training else 0.0
+        archs = [e.architecture for e in self.experts]
+        windowed: dict[tuple, tuple[torch.Tensor | None, bool]] = {}
         for li in range(self.geometry.num_hidden_layers):
+            specs = [a.layers[li] for a in archs]
+            windows = tuple(
+                s.window if c else None for s, c in zip(specs, routing.counts, strict=True)
+            )
+            if windows not in windowed:
+                windowed[windows] = self._window_mask(
+                    mask, causal, windows, position_ids, expert_ids, cache
+                )
+            layer_mask, layer_causal = windowed[windows]
+            rope = [
+                t[s.rope] if c and s.rope is not None else None
+                for t, s, c in zip(tables, specs, routing.counts, strict=True)
+            ]
             hidden = joint_layer(
+                archs,
                 [e.layers[li] for e in self.experts],
                 hidden,
                 rope,
                 routing,
                 bsz,
                 seq,
-                mask,
+                layer_mask,
                 layer_idx=li,
                 cache=cache,
                 write_cache=write,
                 dropout=dropout,
-                causal=causal,
+                causal=layer_causal,
             )
         if write:
             cache.commit(position_ids, expert_ids, valid, block_ids, segment_ids)
 
-        hidden = [e.norm(h) for e, h in zip(self.experts, hidden, strict=True)]
+        hidden = [e.final_norm(h) for e, h in zip(self.experts, hidden, strict=True)]
         logits = [
-            e.lm_head(h) if return_logits else h.new_zeros(0, e.vocab_size)
+            e.logits(h) if return_logits else h.new_zeros(0, e.vocab_size)
             for e, h in zip(self.experts, hidden, strict=True)
         ]
         out = SAMoEOutput(logits, hidden, routing.index, shape=(bsz, seq))
@@ -288,6 +323,37 @@ class SAMoE(nn.Module):
             new = torch.cat([old, new], 2)
         return new[:, None]
 
+    @staticmethod
+    def _window_mask(
+        mask: torch.Tensor | None,
+        causal: bool,
+        windows: tuple[int | None, ...],
+        positions: torch.Tensor,
+        expert_ids: torch.Tensor,
+        cache: UnifiedKVCache | None,
+    ) -> tuple[torch.Tensor | None, bool]:
+        """(mask, causal) of a layer where expert e's queries see only keys within windows[e]
+        positions (``q - p < window``, as HF's sliding windows); unchanged when no window can
+        hide a key of this forward."""
+        sizes = [w for w in windows if w is not None]
+        if not sizes:
+            return mask, causal
+        keys = (
+            positions
+            if cache is None or len(cache) == 0
+            else torch.cat([cache.meta.position, positions], 1)
+        )
+        if int(positions.max() - keys.min()) < min(sizes):
+            return mask, causal
+        big = torch.iinfo(torch.long).max
+        limit = positions.new_tensor([big if w is None else w for w in windows])[expert_ids]
+        near = (positions[:, :, None] - keys[:, None, :]) < limit[:, :, None]  # [B, T, K]
+        if mask is None:
+            seq, k = positions.shape[1], keys.shape[1]
+            base = torch.ones(seq, k, dtype=torch.bool, device=positions.device)
+            mask = (base.tril(k - seq) if causal else base)[None, None]
+        return mask & near[:, None], False
+
     # ---- training -----------------------------------------------------------------------------
     def loss(self, out: SAMoEOutput, labels: torch.Tensor) -> torch.Tensor:
         """Cross-entropy of every expert on the positions it predicts, averaged over all valid
@@ -311,7 +377,7 @@ class SAMoE(nn.Module):
             logits = (
                 logits[keep]
                 if logits.shape[0] == idx.numel()
-                else expert.lm_head(out.hidden_states[e][keep])
+                else expert.logits(out.hidden_states[e][keep])
             )
             total = total + F.cross_entropy(logits.float(), lab[keep], reduction="sum")
             count += n

@@ -95,6 +95,13 @@ def sa_moe_register_tasks(register: Register) -> None:
 
 
 @hookspec
+def sa_moe_register_architectures(register: Register) -> None:
+    """Register architecture adapters under an HF ``model_type`` (``"llama"``, ``"gemma2"``):
+    a ``sa_moe.architectures.Architecture`` subclass, built as ``adapter(config)`` by ``Expert``
+    for checkpoints of that family (docs/plugins.md, "Architecture adapters")."""
+
+
+@hookspec
 def sa_moe_config_searchpath() -> list[str] | str | None:
     """Return directories (filesystem paths or ``pkg://`` URLs) of Hydra config groups."""
 
@@ -109,5 +116,6 @@ KIND_HOOKS: dict[str, str] = {
     "speech_output": "sa_moe_register_speech_outputs",
     "env": "sa_moe_register_envs",
     "task": "sa_moe_register_tasks",
+    "architecture": "sa_moe_register_architectures",
 }
 KINDS: tuple[str, ...] = tuple(KIND_HOOKS)

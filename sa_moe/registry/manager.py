@@ -41,6 +41,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "sa_moe.plugins.vision.plugin",
     "sa_moe.plugins.text.plugin",
     "sa_moe.tasks.plugin",
+    "sa_moe.architectures.plugin",
 )
 BUILTIN_PACKAGE = "sa-moe"
 #: plural spellings (as in the hook names) accepted for each kind: "envs" -> "env"

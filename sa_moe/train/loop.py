@@ -112,7 +112,7 @@ def sequence_losses(
         n = int(keep.sum())
         if n == 0:
             continue
-        logits = expert.lm_head(out.hidden_states[e][keep]).float()
+        logits = expert.logits(out.hidden_states[e][keep]).float()  # family scaling, soft-caps
         ce = F.cross_entropy(logits, lab[keep], reduction="none")
         s = ce.sum()
         total = total + s

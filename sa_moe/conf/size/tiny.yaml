@@ -30,6 +30,7 @@ models:
   # hidden size than the speech expert (SA-MoE joins attention geometry only).
   univla_libero:
     model_type: emu3_text_model
+    attention_dropout: 0.0   # tiny: no attention/residual dropout (HF Emu3 applies it in training)
     seed: 2
     vocab_size: 4096
     pad_token_id: 4095   # Emu3 keeps the pad id last; FAST ids fill the ids just below it
@@ -50,6 +51,7 @@ models:
   # The CALVIN-specific UniVLA: same architecture as univla_libero, other weights.
   univla_calvin:
     model_type: emu3_text_model
+    attention_dropout: 0.0   # tiny: no attention/residual dropout (HF Emu3 applies it in training)
     seed: 3
     vocab_size: 4096
     pad_token_id: 4095
