@@ -18,7 +18,7 @@ FAST = "fast_tabletop"  #: the default FAST action tokenizer (T=10, D=7, scale 1
 TEXT_TOKENIZER = "tokenizer"  #: the default byte-level BPE text tokenizer
 CORPUS = "corpus"  #: the text corpus the BPE is trained on
 #: asset -> the ``--what`` of ``python -m sa_moe.assets.regenerate`` that writes it
-REGENERATE = {VQVAE: "vqvae", FAST: "fast", TEXT_TOKENIZER: "text"}
+REGENERATE = {VQVAE: "vqvae", FAST: "fast", TEXT_TOKENIZER: "text", "speech_units": "units"}
 
 
 class AssetError(SaMoeError, FileNotFoundError):

@@ -1,6 +1,6 @@
 """Regenerate the shipped default tokenizers and QA table (seeded, deterministic on CPU).
 
-``python -m sa_moe.assets.regenerate --what qa|vqvae|fast|text|all`` writes
+``python -m sa_moe.assets.regenerate --what qa|vqvae|fast|text|units|all`` writes
 
 - ``sa_moe/assets/corpus/qa.tsv``: the spoken-QA table of ``sa_moe.tasks.qa_corpus`` (``all``
   writes it before the text tokenizer, which is trained on it);
@@ -16,6 +16,9 @@
   [10, 7] of scripted ``TabletopEnv`` trajectories at 10 Hz (``action_repeat=2`` of the 20 Hz
   control: the 1 s block layout's 10 actions per block), seeds 0..39 of every task; evaluated on
   seeds 40..49.
+- ``sa_moe/assets/speech_units/``: the speech output's 512 units at 25 Hz, k-means over 4-frame
+  log-mel vectors of espeak-ng renders of the training answers by the model's voice
+  (``sa_moe.plugins.speech_out.units.build_default_units``); evaluated on validation answers.
 
 Each folder gets a ``README.md`` with the command and the measured numbers.
 """
@@ -317,13 +320,13 @@ control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held 
 def main(argv: list[str] | None = None) -> None:
     """CLI: regenerate the shipped default tokenizers and the QA table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--what", choices=("qa", "text", "vqvae", "fast", "all"), default="all")
+    p.add_argument("--what", choices=("qa", "text", "vqvae", "fast", "units", "all"), default="all")
     p.add_argument(
         "--out",
         default=None,
         help="parent folder to write into instead of sa_moe/assets (gets corpus/qa.tsv, "
-        "tokenizer/, vqvae_tabletop64/ and fast_tabletop/; the text tokenizer is still trained on "
-        "the installed corpus)",
+        "tokenizer/, vqvae_tabletop64/, fast_tabletop/ and speech_units/; the text tokenizer is "
+        "still trained on the installed corpus)",
     )
     a = p.parse_args(argv)
     root = Path(a.out) if a.out else data_dir()
@@ -342,6 +345,11 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps({"fast": asdict(r)}, indent=2))
     if a.what in ("vqvae", "all"):
         build_vqvae(root / VQVAE_DIRNAME)  # train_vqvae prints its report and the folder
+    if a.what in ("units", "all"):
+        from sa_moe.plugins.speech_out.units import UNITS_ASSET, build_default_units
+
+        r = build_default_units(root / UNITS_ASSET)
+        print(json.dumps({"units": asdict(r)}, indent=2))
 
 
 if __name__ == "__main__":

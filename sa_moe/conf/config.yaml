@@ -16,6 +16,7 @@ defaults:
   - modality@modalities.image: image
   - modality@modalities.text: text
   - modality@modalities.action: action
+  - speech_output: null   # the model's voice: speech_output=embedded | espeak_cascade | cosyvoice2
   - experiment: null
 
 # which experiment was composed (each experiment sets it)

@@ -37,6 +37,7 @@ from sa_moe.registry.registry import Entry, Registry
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "sa_moe.plugins.envs.plugin",
     "sa_moe.plugins.speech.plugin",
+    "sa_moe.plugins.speech_out.plugin",
     "sa_moe.plugins.action.plugin",
     "sa_moe.plugins.vision.plugin",
     "sa_moe.plugins.text.plugin",

@@ -3,7 +3,12 @@
 A spoken instruction (synthesized speech) starts the episode; optional queries or interruptions
 are spoken at given seconds; the actions the model emits are executed at the simulator's rate
 (10 actions per 1 s block); the loop ends at success, the step limit or the end of the script.
-It writes an episode record (JSON), a timeline picture (PNG) and the front-camera video (GIF).
+It writes an episode record (JSON), a timeline picture (PNG), the front-camera video (GIF) and,
+when the session has a speech output, the model's voice (``speech_out.wav``) and the dialogue
+(``episode.wav``: the user left, the model right). A streaming speech output
+(``sa_moe.plugins.speech_out``) is started with the episode, speaks its carried backlog in the
+blocks where the model says nothing new, and each block's audio is placed at the block's end (when
+it is ready).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import json
 import textwrap
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +56,8 @@ class BlockRecord:
     problems: list[str]
     latency_ms: dict[str, float]
     realtime_factor: float
+    speech_backlog: int = 0  # speech units carried to later blocks by the speech output
+    speech_ms: float = 0.0  # the speech output's synthesis time in this block
 
 
 @dataclass
@@ -67,9 +74,14 @@ class EpisodeRecord:
     ended_by: str = ""
     latency: dict[str, Any] = field(default_factory=dict)
     malformed_blocks: int = 0
+    speech_sample_rate: int = 0
+    #: audio tracks ("user" at 16 kHz, "model" at speech_sample_rate), written as WAV, not JSON
+    audio: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2)
+        out = asdict(replace(self, audio={}))
+        out.pop("audio")
+        return json.dumps(out, indent=2)
 
 
 def place_speech(
@@ -135,6 +147,14 @@ def run_episode(
     outputs = []
     bar = _progress(progress, n_blocks)
     session.reset(1)
+    voice_out = session.speech_output
+    if not (
+        callable(getattr(voice_out, "step", None)) and callable(getattr(voice_out, "backlog", None))
+    ):
+        voice_out = None  # a plain hook (or none): no backlog to drain
+    if voice_out is not None:
+        voice_out.start(1, block_seconds=block_s)
+    spoken: list[tuple[float, np.ndarray]] = []
     try:
         for k in range(n_blocks):
             t0 = time.perf_counter()
@@ -146,6 +166,12 @@ def run_episode(
             out = session.step(BlockInput(chunk, block_obs))
             outputs.append(out)
             item = out.items[0]
+            wave = item.audio
+            if wave is None and voice_out is not None and voice_out.backlog(0):
+                wave = voice_out.step(None)  # a block of silence speaks the carried backlog
+            spoke = voice_out is not None and wave is not None
+            if wave is not None and len(wave):
+                spoken.append(((k + 1) * block_s, np.asarray(wave, dtype=np.float32)))
             steps = 0
             success = terminated = truncated = False
             actions = item.actions
@@ -189,6 +215,8 @@ def run_episode(
                     problems=item.problems + ([env_error] if env_error else []),
                     latency_ms={s: v * 1e3 for s, v in out.timings.items()},
                     realtime_factor=out.realtime_factor,
+                    speech_backlog=voice_out.backlog(0) if voice_out is not None else 0,
+                    speech_ms=voice_out.reports[0].seconds * 1e3 if spoke else 0.0,
                 )
             )
             rec.malformed_blocks += bool(item.problems)
@@ -215,6 +243,14 @@ def run_episode(
         if bar is not None:
             bar[0].stop()
     rec.latency = LatencyReport.from_outputs(outputs).summary()
+    if voice_out is not None and voice_out.backlog(0):  # the rest, right after the last block
+        spoken.append(((len(rec.blocks) + 1) * block_s, voice_out.flush(0)))
+    if session.speech_output is not None:
+        from sa_moe.plugins.speech_out import place_chunks
+
+        rate = int(getattr(session.speech_output, "sample_rate", SAMPLE_RATE))
+        rec.speech_sample_rate = rate
+        rec.audio = {"user": audio, "model": place_chunks(spoken, rate)}
     return rec, frames_out
 
 
@@ -233,7 +269,8 @@ def _progress(enabled: bool, total: int):
 def write_outputs(
     rec: EpisodeRecord, frames: list[np.ndarray], out_dir: str | Path
 ) -> dict[str, Path]:
-    """episode.json, timeline.png and front.gif in ``out_dir``; returns their paths."""
+    """episode.json, timeline.png, front.gif and, with the model's voice, speech_out.wav and
+    episode.wav in ``out_dir``; returns their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"record": out / "episode.json", "timeline": out / "timeline.png"}
@@ -244,6 +281,12 @@ def write_outputs(
 
         paths["video"] = out / "front.gif"
         iio.imwrite(paths["video"], np.stack(frames), duration=200, loop=0)
+    if "model" in rec.audio:
+        from sa_moe.plugins.speech_out.wav import write_dialogue
+
+        paths.update(
+            write_dialogue(out, rec.audio["user"], rec.audio["model"], rec.speech_sample_rate)
+        )
     return paths
 
 

@@ -1,0 +1,304 @@
+"""Stage 3: train the speech output (connector + unit LM + unit-to-mel decoder), the rest frozen.
+
+Per episode (``speech_example``): the episode is cut for the system's layout
+(``sa_moe.data.timeline.training_example``), its inputs encoded and the whole SA-MoE run once
+without gradients over the training timeline (``system.sequence_builder``); the speech expert's
+last-layer states at each answering block's text positions (the rows after ``<bot>`` that hold
+the chunk's ids, not ``<silence>`` / ``<eot>``) are that block's conditioning, exactly what
+``DuplexSession`` hands the speech output when it says the same chunk. The targets are the
+answer's units per block (``AnswerTargets``): the answer spoken by espeak-ng with the model's voice,
+cut at the chunk ends by word timings (``speech_out.render.chunk_spans``: a word belongs to the
+chunk that holds its last character) and quantised by the unit codebook; the decoder learns the
+render's log-mel from its units.
+
+The loss of a batch is ``unit cross-entropy (token mean over units and <eoc>) + mel_weight *
+log-mel L1 (frame mean)``. ``train_speech_output`` is the whole recipe as one function (AdamW,
+linear warm-up, clipping, a seeded order) for ``sa-moe train train=stage3`` to call, and for tests.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from sa_moe.errors import SaMoeError
+
+if TYPE_CHECKING:
+    from sa_moe.build import System
+    from sa_moe.data.episode import RecordedEpisode
+    from sa_moe.plugins.speech_out.embedded import Chunk
+
+
+class Stage3Error(SaMoeError, ValueError):
+    """A system or episode stage 3 cannot train on (names it and the way out)."""
+
+
+@dataclass
+class AnswerTarget:
+    """One answer spoken: its units ``[U]`` (LongTensor), log-mel ``[4 U, n_mels]`` and the
+    render's word timings (``render.Render``)."""
+
+    units: torch.Tensor
+    logmel: torch.Tensor
+    render: Any
+
+
+class AnswerTargets:
+    """Answer text -> ``AnswerTarget`` (espeak render + units), computed once per text."""
+
+    def __init__(self, codebook: Any) -> None:
+        self.codebook = codebook
+        self._memo: dict[str, AnswerTarget] = {}
+
+    def __call__(self, text: str) -> AnswerTarget:
+        if text not in self._memo:
+            from sa_moe.plugins.speech_out.render import render
+            from sa_moe.plugins.speech_out.units import padded
+
+            r = render(text)
+            wave = padded(r.wave, self.codebook.mel_config.samples_per_unit)
+            lm = self.codebook.mel.logmel(wave)
+            self._memo[text] = AnswerTarget(self.codebook.encode(wave), lm, r)
+        return self._memo[text]
+
+
+@dataclass
+class SpeechExample:
+    """One episode's stage-3 data: ``chunks`` (per answering block, in block order: hidden
+    ``[N, d]``, text ids ``[N]``, target units) and ``mels`` (per answer: its units and log-mel)."""
+
+    chunks: list[Chunk] = field(default_factory=list)
+    mels: list[tuple[list[int], torch.Tensor]] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _char_ends(tokenizer: Any, text: str, ids: Sequence[int], cuts: Sequence[int]) -> list[int]:
+    """Character offsets in ``text`` where each chunk of ``ids`` ends (``cuts``: id counts)."""
+    full = tokenizer.decode(list(ids))
+    out = []
+    for c in cuts:
+        prefix = tokenizer.decode(list(ids[:c]))
+        if full == text:
+            out.append(len(prefix))
+        else:  # the tokenizer normalises: place the cut proportionally
+            out.append(round(len(text) * len(prefix) / max(len(full), 1)))
+    return out
+
+
+def answer_chunk_units(
+    target: AnswerTarget,
+    tokenizer: Any,
+    text: str,
+    chunks: Sequence[Sequence[int]],
+    samples_per_unit: int = 640,
+) -> list[list[int]]:
+    """The answer's units cut per text chunk (``chunks``: the ids each block says, in order;
+    ``render.chunk_spans``: a word goes with the chunk holding its last character); every unit
+    once, in order, the last chunk to the end of the render."""
+    from sa_moe.plugins.speech_out.render import chunk_spans
+
+    ids_all = [i for c in chunks for i in c]
+    cuts = [sum(len(c) for c in chunks[: j + 1]) for j in range(len(chunks))]
+    ends = _char_ends(tokenizer, text, ids_all, cuts)
+    ends[-1] = max(ends[-1], len(text))
+    units = target.units.tolist()
+    out = []
+    for j, (s0, s1) in enumerate(chunk_spans(target.render, ends)):
+        u0 = min(round(s0 / samples_per_unit), len(units))
+        u1 = len(units) if j == len(chunks) - 1 else min(round(s1 / samples_per_unit), len(units))
+        out.append(units[u0:u1])
+    return out
+
+
+@torch.no_grad()
+def speech_example(
+    system: System,
+    episode: RecordedEpisode,
+    targets: AnswerTargets,
+    cache: Any = None,
+    key: int | None = None,
+) -> SpeechExample:
+    """The stage-3 data of ``episode`` (see the module docstring); episodes with no answer give
+    an example with no chunks."""
+    from sa_moe.data.timeline import training_example
+    from sa_moe.plugins.speech_out.embedded import Chunk
+
+    ex = training_example(episode, system, cache=cache, key=key)
+    mode = ex.meta["mode"]
+    layout = system.layout_for(mode)
+    timeline = ex.encode(system)
+    batch = system.sequence_builder(mode=mode).build([timeline])
+    was = system.model.training
+    system.model.eval()
+    try:
+        out = system.model(**batch.model_inputs(), return_logits=False)
+    finally:
+        system.model.train(was)
+    result = SpeechExample(meta=dict(ex.meta))
+    spu = targets.codebook.mel_config.samples_per_unit
+    for slot in ex.meta["answers"]:
+        seg = layout.segment(slot["segment"])
+        mod = system.modality(seg)
+        tokenizer = getattr(mod, "tokenizer", None)
+        if tokenizer is None:
+            raise Stage3Error(
+                f"segment {seg.name!r}: modality {type(mod).__name__} has no tokenizer to map its "
+                "ids back to the answer's words; stage 3 needs a text modality with one"
+            )
+        e = layout.expert_index(seg.expert)
+        index, hidden = out.index[e], out.hidden_states[e]
+        text = episode.answers[slot["index"]].text
+        tgt = targets(text)
+        blocks, ids_all = [], []
+        k = slot["start_block"]
+        while k < len(timeline.blocks):
+            content = list(timeline.blocks[k].content.get(seg.name, ()))
+            ids = [int(i) for i in content if not isinstance(i, str)]
+            if not ids:
+                break
+            blocks.append((k, ids))
+            ids_all += ids
+            if len(ids) < len(content):  # the chunk with <silence>: the answer's last
+                break
+            k += 1
+        if not blocks:
+            continue
+        per_chunk = answer_chunk_units(tgt, tokenizer, text, [ids for _, ids in blocks], spu)
+        for (blk, ids), units in zip(blocks, per_chunk, strict=True):
+            start, _ = batch.spans[(0, blk, seg.name)]  # <bot> at start, the ids after it
+            rows = torch.arange(start + 1, start + 1 + len(ids))
+            pos = torch.searchsorted(index, rows)
+            if not bool((index[pos.clamp(max=len(index) - 1)] == rows).all()):
+                raise Stage3Error(
+                    f"block {blk}: the text rows of {seg.name!r} are not routed to expert "
+                    f"{seg.expert!r}; the layout must route the text segment to one expert"
+                )
+            result.chunks.append(Chunk(hidden[pos].detach().clone(), ids, units))
+        result.mels.append((tgt.units.tolist(), tgt.logmel))
+    return result
+
+
+def stage3_loss(
+    speech_output: Any, examples: Sequence[SpeechExample], mel_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The batch loss ``unit CE + mel_weight * mel L1`` and its parts (``unit_loss``, ``mel_loss``,
+    ``units``, ``frames``)."""
+    streams = [ex.chunks for ex in examples if ex.chunks]
+    if not streams:
+        raise Stage3Error(
+            "stage 3 got a batch with no answering block; train on tasks whose episodes answer "
+            "(spoken_qa, speaking_while_acting, ...)"
+        )
+    ce, n = speech_output.unit_loss(streams)
+    l1, frames = speech_output.mel_loss([m for ex in examples for m in ex.mels])
+    unit = ce / max(n, 1)
+    mel = l1 / max(frames, 1)
+    loss = unit + mel_weight * mel
+    return loss, {
+        "unit_loss": float(unit.detach()),
+        "mel_loss": float(mel.detach()),
+        "units": n,
+        "frames": frames,
+    }
+
+
+@dataclass
+class Stage3Result:
+    """What ``train_speech_output`` did: one metrics dict per step, the examples used."""
+
+    metrics: list[dict[str, float]]
+    examples: int
+
+
+def _check_speech_output(system: System) -> Any:
+    so = system.speech_output
+    if so is None or not all(hasattr(so, a) for a in ("unit_loss", "mel_loss", "parameters")):
+        raise Stage3Error(
+            f"stage 3 trains the system's speech output, but it is {type(so).__name__}; build an "
+            "experiment with a trainable one: speech_output=embedded"
+        )
+    return so
+
+
+def train_speech_output(
+    system: System,
+    episodes: Sequence[RecordedEpisode],
+    *,
+    steps: int,
+    batch_size: int = 8,
+    lr: float = 2e-4,
+    betas: tuple[float, float] = (0.9, 0.95),
+    weight_decay: float = 0.0,
+    warmup_fraction: float = 0.01,
+    max_grad_norm: float = 1.0,
+    mel_weight: float = 1.0,
+    seed: int = 0,
+    on_step: Callable[[dict[str, float]], None] | None = None,
+) -> Stage3Result:
+    """Train ``system.speech_output`` on ``episodes`` for ``steps`` AdamW steps (everything else
+    frozen: only the speech output's parameters get gradients; the experts run under no_grad).
+
+    The batch of step ``s`` is slots ``[s * batch_size, (s + 1) * batch_size)`` of a seeded
+    permutation per epoch of the episodes that answer; the learning rate warms up linearly over
+    ``ceil(warmup_fraction * steps)`` steps, then stays (paper: AdamW (0.9, 0.95), 1% warm-up)."""
+    so = _check_speech_output(system)
+    targets = AnswerTargets(so.codebook)
+    examples = [speech_example(system, ep, targets) for ep in episodes]
+    examples = [ex for ex in examples if ex.chunks]
+    if not examples:
+        raise Stage3Error(
+            f"none of the {len(episodes)} episode(s) has an answer to speak; stage 3 trains on "
+            "episodes with spoken answers (spoken_qa, speaking_while_acting, ...)"
+        )
+    params = [p for p in so.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    opt = torch.optim.AdamW(params, lr=lr, betas=betas, weight_decay=weight_decay)
+    warm = max(1, math.ceil(warmup_fraction * steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
+    gen = torch.Generator().manual_seed(seed)
+    order: list[int] = []
+    metrics = []
+    so.train()
+    try:
+        for step in range(steps):
+            while len(order) < batch_size:
+                order += torch.randperm(len(examples), generator=gen).tolist()
+            batch, order = order[:batch_size], order[batch_size:]
+            loss, parts = stage3_loss(so, [examples[i] for i in batch], mel_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+            lr_now = opt.param_groups[0]["lr"]
+            opt.step()
+            sched.step()
+            m = {
+                "step": step,
+                "loss": float(loss.detach()),
+                "lr": lr_now,
+                "grad_norm": float(norm),
+                **parts,
+            }
+            metrics.append(m)
+            if on_step is not None:
+                on_step(m)
+    finally:
+        so.eval()
+    return Stage3Result(metrics, len(examples))
+
+
+__all__ = [
+    "AnswerTarget",
+    "AnswerTargets",
+    "SpeechExample",
+    "Stage3Error",
+    "answer_chunk_units",
+    "Stage3Result",
+    "speech_example",
+    "stage3_loss",
+    "train_speech_output",
+]
