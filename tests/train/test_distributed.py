@@ -47,7 +47,7 @@ RUN = (
     "train.frozen=[encoder,base,embeddings]",
     "experts.speech.lora.dropout=0",
     "experts.action.lora.dropout=0",
-    "+size.models.univla_libero.attention_dropout=0",  # Emu3's default is 0.1
+    "size.models.univla_libero.attention_dropout=0",  # tiny.yaml sets it; kept explicit
 )
 
 
