@@ -54,7 +54,7 @@ from torch import nn
 from sa_moe.errors import SaMoeError
 from sa_moe.train import checkpoint as ckpt
 from sa_moe.train.data import EpisodeSet, micro_batches, rank_micro_batches
-from sa_moe.train.loop import LossSums, Trainer, TrainError, seed_everything
+from sa_moe.train.loop import LossSums, Trainer, seed_everything
 from sa_moe.train.params import collect_parameters, trainable_modules
 from sa_moe.train.recipe import TrainConfigError
 
@@ -446,8 +446,6 @@ class DistributedTrainer(Trainer):
         """Optimiser step ``step`` over the global batch (this rank's share); global metrics."""
         import time
 
-        import numpy as np
-
         r = self.recipe
         t0 = time.perf_counter()
         lr = r.schedule.lr_at(step)
@@ -465,39 +463,10 @@ class DistributedTrainer(Trainer):
             sums.add(parts)
         if self.strategy == "fsdp":
             self._mask_rows()
-        grads = [tp.param for tp in self.params if tp.param.grad is not None]
-        if step == self.step_first:
-            none = [tp.name for tp in self.params if tp.param.grad is None]
-            if none:
-                self.notice(
-                    f"{len(none)} trainable tensors got no gradient in step {step} (e.g. "
-                    f"{none[:3]}); they do not take part in the loss"
-                )
-        if r.max_grad_norm is not None:
-            norm_t = torch.nn.utils.clip_grad_norm_(grads, r.max_grad_norm)
-        else:
-            norm_t = torch.nn.utils.get_total_norm([g.grad for g in grads])
-        norm = float(norm_t.full_tensor() if hasattr(norm_t, "full_tensor") else norm_t)
-        if not np.isfinite(norm):
-            raise TrainError(
-                f"step {step}: the gradient norm is {norm}; lower train.optimizer.lr or check "
-                "the data (the last checkpoint is intact)"
-            )
-        self.optimizer.step()
-        self.optimizer.zero_grad(set_to_none=True)
-        total = gather_sums(sums, self.world)
-        seconds = time.perf_counter() - t0
-        epoch, _ = self.sampler.position(step - 1)
-        return {
-            "step": step,
-            "epoch": epoch,
-            **total.metrics(),
-            "lr": lr,
-            "grad_norm": norm,
-            "tokens": total.rows,
-            "tokens_per_s": total.rows / seconds,
-            "seconds": seconds,
-        }
+        return self._finish_step(step, lr, t0, sums)
+
+    def _reduce(self, sums: LossSums) -> LossSums:
+        return gather_sums(sums, self.world)
 
     def validate(self) -> dict[str, float]:
         """``val/loss`` over the validation episodes, each rank its share, summed."""
@@ -511,7 +480,7 @@ class DistributedTrainer(Trainer):
                 _, parts = self._forward(self.val, items)  # no collectives inside
                 sums.add(parts)
         self._set_mode(True)
-        return gather_sums(sums, self.world).metrics("val/")
+        return self._reduce(sums).metrics("val/")
 
     def save(self, step: int) -> Path:
         """Checkpoint ``step``: rank 0's files as one process writes them (DDP) or DCP plus the

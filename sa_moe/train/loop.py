@@ -455,6 +455,16 @@ class Trainer:
             loss, parts = self._forward(self.data, items)
             (loss / max(total, 1)).backward()
             sums.add(parts)
+        return self._finish_step(step, lr, t0, sums)
+
+    def _reduce(self, sums: LossSums) -> LossSums:
+        """The step's loss sums over every process (one process: as they are)."""
+        return sums
+
+    def _finish_step(self, step: int, lr: float, t0: float, sums: LossSums) -> dict[str, Any]:
+        """After the backward passes of step ``step``: clip, check, step the optimiser; returns
+        the step's metrics (``_reduce``d over processes)."""
+        r = self.recipe
         grads = [tp.param for tp in self.params if tp.param.grad is not None]
         if step == self.step_first:
             none = [tp.name for tp in self.params if tp.param.grad is None]
@@ -464,9 +474,11 @@ class Trainer:
                     f"{none[:3]}); they do not take part in the loss"
                 )
         if r.max_grad_norm is not None:
-            norm = float(torch.nn.utils.clip_grad_norm_(grads, r.max_grad_norm))
+            norm_t = torch.nn.utils.clip_grad_norm_(grads, r.max_grad_norm)
         else:
-            norm = float(torch.nn.utils.get_total_norm([g.grad for g in grads]))
+            norm_t = torch.nn.utils.get_total_norm([g.grad for g in grads])
+        # a sharded (FSDP) norm is a DTensor: its full value
+        norm = float(norm_t.full_tensor() if hasattr(norm_t, "full_tensor") else norm_t)
         if not np.isfinite(norm):
             raise TrainError(
                 f"step {step}: the gradient norm is {norm}; lower train.optimizer.lr or check "
@@ -474,16 +486,17 @@ class Trainer:
             )
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
+        total = self._reduce(sums)
         seconds = time.perf_counter() - t0
         epoch, _ = self.sampler.position(step - 1)
         return {
             "step": step,
             "epoch": epoch,
-            **sums.metrics(),
+            **total.metrics(),
             "lr": lr,
             "grad_norm": norm,
-            "tokens": sums.rows,
-            "tokens_per_s": sums.rows / seconds,
+            "tokens": total.rows,
+            "tokens_per_s": total.rows / seconds,
             "seconds": seconds,
         }
 
