@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 import yaml
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from safetensors import safe_open
 from safetensors.torch import load_file
 
@@ -560,7 +560,41 @@ def _inject_lora(system: System, ref: CheckpointRef, names: Collection[str], whe
     return done
 
 
+def init_chain(ref: CheckpointRef, where: str) -> list[CheckpointRef]:
+    """The checkpoints ``ref`` was started from (``sa_moe.train.checkpoint.init_paths``: its
+    config's ``train.init`` chain), the first one first; an export holds its chain already."""
+    from sa_moe.train.checkpoint import CheckpointError, init_paths
+
+    if ref.kind == "export":
+        return []
+    try:
+        paths = init_paths(ref.path, ref.config)
+    except CheckpointError as exc:
+        raise CheckpointLoadError(f"{where}: {exc}") from None
+    return [open_checkpoint(p, where=f"{where} (its train.init {p})") for p in paths]
+
+
 def _load_train(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
+    """The weights of ``ref``'s ``train.init`` chain (first one first), then its own."""
+    loaded = None
+    for init in init_chain(ref, where):
+        got = load_checkpoint(system, init)
+        if loaded is None:
+            loaded = LoadedWeights(ref, lora=list(got.lora))
+        else:
+            loaded.lora += [n for n in got.lora if n not in loaded.lora]
+        for owner, n in got.tensors.items():
+            loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
+    own = _load_own(system, ref, where)
+    if loaded is None:
+        return own
+    loaded.lora += [n for n in own.lora if n not in loaded.lora]
+    for owner, n in own.tensors.items():
+        loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
+    return loaded
+
+
+def _load_own(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
     from sa_moe.train.params import collect_parameters
 
     if ref.kind == "dcp":
@@ -726,6 +760,23 @@ def load_checkpoint(system: System, ref: CheckpointRef | str | Path) -> LoadedWe
     return _load_train(system, ref, where)
 
 
+def with_checkpoint_voice(
+    cfg: DictConfig, ref: CheckpointRef, say: Callable[[str], None] | None = None
+) -> DictConfig:
+    """``cfg`` with the checkpoint's ``speech_output`` node when ``cfg`` has none and the
+    checkpoint trained one (stage 3): a trained model speaks with its own voice by default
+    (``speech_output=espeak_cascade`` etc. on the command line still chooses another)."""
+    node = ref.config.get("speech_output")
+    if not node or cfg.get("speech_output") is not None:
+        return cfg
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        cfg.speech_output = OmegaConf.create(node)
+    if say is not None:
+        say(f"checkpoint: {ref.label} speaks with its trained speech_output ({node.get('_plugin_')})")
+    return cfg
+
+
 def build_with_checkpoint(
     cfg: DictConfig,
     ref: CheckpointRef | None,
@@ -740,6 +791,7 @@ def build_with_checkpoint(
 
     if ref is None:
         return build(cfg, parts=parts)
+    cfg = with_checkpoint_voice(cfg, ref, say)
     from sa_moe.train.data import kept_rng
     from sa_moe.train.loop import seed_everything
 
@@ -759,6 +811,8 @@ def system_from_checkpoint(
     """The system of the checkpoint's own config (read as data), with its weights."""
     if not isinstance(ref, CheckpointRef):
         ref = open_checkpoint(ref)
+    if tuple(parts) == MODEL_PARTS and ref.config.get("speech_output"):
+        parts = (*parts, "voice")  # a stage-3 checkpoint's speech output is part of the model
     return build_with_checkpoint(OmegaConf.create(ref.config), ref, parts=parts)
 
 
@@ -774,10 +828,12 @@ __all__ = [
     "LoadedWeights",
     "UntrustedCheckpointError",
     "build_with_checkpoint",
+    "with_checkpoint_voice",
     "check_config_data",
     "check_matches",
     "export_tensors",
     "file_problems",
+    "init_chain",
     "load_checkpoint",
     "open_checkpoint",
     "own_config_values",

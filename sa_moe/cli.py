@@ -10,6 +10,7 @@
     sa-moe eval experiment=ellsa episodes=10 out=DIR   the paper's metrics on test episodes
     sa-moe report RUN_DIR... [out=DIR]             evaluations side by side
     sa-moe export CKPT out=DIR                     a checkpoint as Hugging Face experts + parts
+    sa-moe pipeline experiment=ellsa size=tiny out=DIR   data, stages 1-3, export, eval (resumable)
 
 Subcommands after ``plugins`` take Hydra overrides; each is a function ``(cfg) -> None`` in
 ``COMMANDS`` that Hydra calls once per job, so new subcommands are one dict entry. An sa-moe error
@@ -257,6 +258,13 @@ def export_argv(rest: Sequence[str]) -> list[str]:
     return (ckpt if given else []) + [a for a in rest if a not in paths]
 
 
+def pipeline(cfg: DictConfig) -> None:
+    """``sa-moe pipeline experiment=X size=S out=DIR``: data -> stages 1-3 -> export -> eval."""
+    from sa_moe.commands.pipeline import pipeline_command
+
+    pipeline_command(cfg, _console())
+
+
 def evaluate(cfg: DictConfig) -> None:
     """``sa-moe eval experiment=X eval.tasks=[...] episodes=N out=DIR``: the paper's metrics."""
     from sa_moe.commands.eval import eval_command
@@ -284,6 +292,7 @@ COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "train": train,
     "export": export,
     "eval": evaluate,
+    "pipeline": pipeline,
 }
 DATA_SUBCOMMANDS = ("generate", "describe", "import", "cache")
 

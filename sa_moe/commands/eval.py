@@ -5,6 +5,7 @@
     sa-moe eval experiment=ellsa_calvin env=playtable eval.tasks=[calvin_chain] episodes=100
     sa-moe eval experiment=ellsa eval.policy=scripted out=runs/eval/scripted   (the upper bound)
     sa-moe eval experiment=ellsa eval.policy=noop|random                       (the floors)
+    sa-moe eval experiment=ellsa eval.export=[fdb]    (also out/fdb/: Full-Duplex-Bench samples)
 
 This is the one place that reads ``cfg.eval``; every setting is checked before anything is built.
 ``checkpoint=auto|none|DIR`` is the top-level key (``sa_moe.checkpoints``); ``tasks``,
@@ -61,6 +62,27 @@ def _float_or_none(cfg: DictConfig, key: str) -> float | None:
         return float(value)
     except (TypeError, ValueError):
         raise EvalError(f"eval.{key}={value!r} is not a number (seconds) or null") from None
+
+
+EXPORTS = ("fdb",)
+
+
+def exports(cfg: DictConfig) -> list[str]:
+    """``eval.export``: what is also written from the records (``fdb``: Full-Duplex-Bench's
+    per-sample layout in ``out/fdb/``, ``sa_moe.eval.fdb``); checked before anything runs."""
+    raw = cfg.eval.get("export")
+    if raw is None:
+        return []
+    raw = OmegaConf.to_container(raw) if OmegaConf.is_config(raw) else raw
+    raw = [raw] if isinstance(raw, str) else raw
+    if not isinstance(raw, list):
+        raise EvalError(f"eval.export={raw!r} must be a list: eval.export=[fdb]")
+    bad = [str(x) for x in raw if str(x) not in EXPORTS]
+    if bad:
+        raise EvalError(
+            f"eval.export names {bad}; the exports are {list(EXPORTS)} (eval.export=[fdb])"
+        )
+    return list(dict.fromkeys(str(x) for x in raw))
 
 
 def out_dir(cfg: DictConfig) -> Path:
@@ -153,6 +175,7 @@ def eval_command(cfg: DictConfig, console: Console | None = None) -> Any:
 
     console = console or Console(width=140)
     plan = plan_from_config(cfg, console)
+    export = exports(cfg)
     out = out_dir(cfg)
     if plan.settings.policy == "model":  # checked (as data) before anything is built
         from sa_moe.checkpoints import resolve_checkpoint
@@ -195,6 +218,13 @@ def eval_command(cfg: DictConfig, console: Console | None = None) -> Any:
         from sa_moe.eval.report import format_value
 
         console.print(f"  {name:40s} {format_value(name, m)}", highlight=False)
+    if "fdb" in export:
+        from sa_moe.eval.fdb import export_fdb
+
+        samples = export_fdb(out, result.episodes)
+        result.paths["fdb"] = out / "fdb"
+        count = ", ".join(f"{len(v)} {k}" for k, v in sorted(samples.items())) or "no sample"
+        console.print(f"fdb: {out / 'fdb'} ({count})", highlight=False)
     for k in ("metrics", "report"):
         console.print(f"{k}: {result.paths[k]}")
     return result

@@ -5,7 +5,14 @@
     sa-moe report runs/pipeline                          (finds **/eval/metrics.json)
 
 Writes ``report.md`` (the paper's tables, one row per run, with the paired-bootstrap difference to
-the first run and ``n.s.`` where it is not significant), ``report.csv`` and ``report.png``.
+the first run and ``n.s.`` where it is not significant), ``report.csv`` and ``report.png``. Where
+the runs hold ``ellsa`` and its ablation variants (dense, ellsa_sva/ellsa_sta, ellsa_block048,
+ellsa_encoder_swap, speech_alone/action_alone), ``report.md`` also has the paper's ablation tables,
+each difference with its interval (``sa_moe.eval.ablations``), with ``ablations.csv`` and
+``ablations.png``:
+
+    sa-moe eval -m experiment=ellsa,dense,ellsa_sva,ellsa_sta episodes=50
+    sa-moe report multirun/<date>/<time>
 """
 
 from __future__ import annotations

@@ -5,6 +5,10 @@
     sa-moe train ... train.resume=auto                                 (the default) continue in out
     torchrun --nproc_per_node=N -m sa_moe.cli train ... [train.strategy=ddp|fsdp]   N processes
     sa-moe train -m experiment=ellsa,ellsa_sva train.data=[DIR]       a sweep: a directory per job
+    sa-moe train experiment=ellsa train=small_stage1 train.expert=speech|action out=DIR
+                                    stage 1: that expert alone (speech_alone / action_alone)
+    sa-moe train experiment=ellsa speech_output=embedded train=small_stage3 train.init=STAGE2 out=DIR
+                                    stage 3: the speech output, the rest frozen (Stage3Trainer)
 
 This is the one place that reads ``cfg.train`` for the command line; ``sa_moe.train`` receives the
 config. Settings are checked (``Recipe.from_config``) and the resume rule applied before anything
@@ -18,12 +22,16 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from rich.console import Console
 
 from sa_moe.errors import SaMoeError
-from sa_moe.train.recipe import Recipe, TrainConfigError
+from sa_moe.train.recipe import ALONE, Recipe, TrainConfigError
+
+if TYPE_CHECKING:
+    from sa_moe.train.loop import Trainer
 
 
 def _multirun_dir() -> Path | None:
@@ -68,6 +76,59 @@ def out_dir(cfg: DictConfig) -> Path:
     return out
 
 
+def _given(overrides: list[str], key: str) -> bool:
+    return any(o.split("=", 1)[0].lstrip("+~") == key for o in overrides)
+
+
+def single_expert_config(cfg: DictConfig) -> DictConfig:
+    """``train.expert=speech|action`` (stage 1): the config of that expert's single-expert
+    experiment (``speech_alone`` / ``action_alone``), composed from the command line's overrides
+    with ``experiment`` replaced, and that expert's tasks unless ``train.tasks`` was given.
+    Without ``train.expert`` (or when the experiment already is that one): ``cfg`` itself."""
+    expert = cfg.train.get("expert")
+    if not expert:
+        return cfg
+    experiment, tasks = ALONE[str(expert)]
+    if cfg.get("name") == experiment:
+        return cfg
+    if cfg.get("name") in {e for e, _ in ALONE.values()}:
+        raise TrainConfigError(
+            f"train.expert={expert} with experiment={cfg.get('name')}: that experiment holds the "
+            f"other expert; use experiment={experiment}, or leave train.expert away"
+        )
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if not HydraConfig.initialized() or not GlobalHydra.instance().is_initialized():
+        raise TrainConfigError(
+            f"train.expert={expert} trains the {expert} expert alone, in experiment={experiment}; "
+            f"compose the config with experiment={experiment} (sa-moe train does so from its "
+            "command line)"
+        )
+    overrides = [str(o) for o in HydraConfig.get().overrides.task]
+    new = [o for o in overrides if not _given([o], "experiment")] + [f"experiment={experiment}"]
+    loader = GlobalHydra.instance().config_loader()
+    alone = loader.load_configuration(config_name="config", overrides=new, run_mode=RunMode.RUN)
+    with open_dict(alone):
+        alone.pop("hydra", None)
+    if not _given(overrides, "train.tasks"):
+        alone.train.tasks = dict(tasks)
+    return alone
+
+
+def trainer_class(recipe: Recipe) -> type[Trainer]:
+    """The trainer of ``recipe``'s stage: ``Stage3Trainer`` (the speech output) for stage 3,
+    else ``Trainer``."""
+    if recipe.stage == 3:
+        from sa_moe.train.stage3 import Stage3Trainer
+
+        return Stage3Trainer
+    from sa_moe.train.loop import Trainer
+
+    return Trainer
+
+
 def train_command(cfg: DictConfig, console: Console | None = None) -> dict:
     """Run ``cfg``'s recipe; returns ``{"out", "step", "metrics"}`` (the last logged line)."""
     from sa_moe.train.distributed import DistEnv
@@ -77,6 +138,11 @@ def train_command(cfg: DictConfig, console: Console | None = None) -> dict:
         raise TrainConfigError("sa-moe train needs an experiment: pass experiment=<name>")
     recipe = Recipe.from_config(cfg.train)  # every train.* key checked before anything else
     env = DistEnv.from_environ()
+    if env is not None and recipe.stage == 3:
+        raise TrainConfigError(
+            "train.stage=3 under torchrun: stage 3 trains the small speech output with the "
+            "experts frozen and runs in one process; run it without torchrun"
+        )
     if env is None:
         if recipe.strategy != "auto":
             console.print(
@@ -85,7 +151,8 @@ def train_command(cfg: DictConfig, console: Console | None = None) -> dict:
                 highlight=False,
                 markup=False,
             )
-        return _train(cfg, out_dir(cfg), console, None)
+        out = out_dir(cfg)
+        return _train(single_expert_config(cfg), out, console, None)
     from sa_moe.train.distributed import broadcast, device_type, process_group
 
     with process_group(env, device_type(recipe.device)):
@@ -93,7 +160,7 @@ def train_command(cfg: DictConfig, console: Console | None = None) -> dict:
         chosen = broadcast(_attempt(out_dir, cfg) if env.rank == 0 else None)
         if isinstance(chosen, SaMoeError):
             raise chosen
-        return _train(cfg, chosen, console, env)
+        return _train(single_expert_config(cfg), chosen, console, env)
 
 
 def _attempt(fn, *args):
@@ -105,8 +172,6 @@ def _attempt(fn, *args):
 
 
 def _train(cfg: DictConfig, out: Path, console: Console, env) -> dict:
-    from sa_moe.train.loop import Trainer
-
     if env is None or env.rank == 0:
         console.print(
             f"[bold]train[/] {cfg.name} size={cfg.size.name} stage={cfg.train.get('stage')} "
@@ -114,7 +179,7 @@ def _train(cfg: DictConfig, out: Path, console: Console, env) -> dict:
             highlight=False,
         )
     if env is None:
-        trainer = Trainer(cfg, out, console).setup()
+        trainer = trainer_class(Recipe.from_config(cfg.train))(cfg, out, console).setup()
     else:
         from sa_moe.train.distributed import DistributedTrainer
 

@@ -94,6 +94,8 @@ train:
   threads: auto          # intra-op threads: auto (1 on <= 4 cores) | N
   strategy: auto         # under torchrun: auto (= ddp) | ddp | fsdp (FSDP2; DCP checkpoints)
   trust_dcp: false       # load a distributed (DCP, pickled metadata) checkpoint from outside out
+  tensorboard: false     # also log every metrics line to out/tensorboard (pip install 'sa-moe[tensorboard]')
+  expert: null           # stage 1: speech | action trains that expert alone (builds speech_alone / action_alone)
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:
@@ -133,6 +135,21 @@ eval:
   threads: ${run.threads}
   progress: true
   plots: true              # out/plots/: rates with intervals, latency histogram, a timeline per task
+  export: []               # also write from the records: [fdb] = out/fdb/, Full-Duplex-Bench's per-sample layout
+
+# sa-moe pipeline (sa_moe/commands/pipeline.py): data -> stage 1 -> 2 -> 3 -> export -> eval in
+# out/<step>, each a child `sa-moe` command, skipped when complete; out/pipeline.{json,md}
+pipeline:
+  steps: [data, stage1, stage2, stage3, export, eval]
+  data_dir: null           # the datasets (train/, validation/); null = out/data. A sweep shares one
+  tasks: {asr: 1, spoken_qa: 1, speech_manipulation: 2, speaking_while_acting: 1, context_vqa: 1, defective_instruction: 1, barge_in: 1}
+  episodes: 160            # training episodes generated (the mixture above)
+  val_episodes: 16         # validation episodes (0: none)
+  recipes: {stage1: auto, stage2: auto, stage3: auto}   # auto: by size (tiny_stage1/tiny/tiny_stage3, small_stage*, stage*)
+  max_steps: {stage1: null, stage2: null, stage3: null} # null: the recipe's
+  eval_episodes: 10        # per task, test split
+  eval_tasks: null         # null: every task of `env` and the speech-only ones
+  progress: true
 
 hydra:
   job:

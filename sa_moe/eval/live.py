@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .gifs import FRAME_EPISODES, frame_strip
 from .records import Block, EvalEpisode, Reference, Speech
 
 TAIL = 1.0  # seconds played after the last thing due
@@ -345,7 +346,7 @@ def _run(
 
     voice = task.voice
     script = [Utterance(ln.at, ln.text, ln.kind) for ln in lines]
-    rec, _ = run_episode(
+    rec, frames = run_episode(
         session,
         meter,
         script,
@@ -356,7 +357,7 @@ def _run(
         progress=False,
         on_block=meter.on_block,
     )
-    return rec
+    return rec, frames
 
 
 def _blocks(rec: Any, meter: Meter, offset: float, timed: bool) -> list[Block]:
@@ -406,8 +407,10 @@ def _play_one(
         kw.update(act_from=act_from, report_after=due if sc.replies else 0.0)
     meter.prepare(**kw)
     session = _session(sc, env, settings, system, B)
-    run = _run(meter, session, sc, task, list(sc.lines), _cap(seconds, settings), settings)
+    run, frames = _run(meter, session, sc, task, list(sc.lines), _cap(seconds, settings), settings)
     rec.blocks = _blocks(run, meter, 0.0, settings.policy == "model")
+    if rec.index < FRAME_EPISODES:  # the report's GIF (a downsampled strip, first episodes only)
+        rec.frames = frame_strip(frames, [b.t for b in rec.blocks])
     rec.env_task = str(env.task_name) or None
     rec.ended_by, rec.env_steps, rec.latency = run.ended_by, int(run.env_steps), run.latency
     if sc.env is not None and sc.act != "none":
@@ -440,7 +443,7 @@ def _play_chain(
         )
         session = _session(sc, env, settings, system, B)
         seconds = _cap(line.end + limit / float(env.control_hz) + TAIL, settings)
-        run = _run(meter, session, sc, task, [line], seconds, settings)
+        run, _ = _run(meter, session, sc, task, [line], seconds, settings)
         speech.append(
             Speech(
                 line.text, round(offset + line.at, 4), round(offset + line.end, 4), "instruction"

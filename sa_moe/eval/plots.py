@@ -165,3 +165,34 @@ def comparison_plot(views: Sequence[Any], path: Path) -> bool:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
+
+
+def ablation_plot(rows: Sequence[Mapping[str, Any]], path: Path) -> bool:
+    """The ablation tables' differences of rates (``ablations.csv`` rows of variants), one
+    horizontal interval per (ablation, model, metric) around a line at 0; hollow where not
+    significant. False when there is none."""
+    pts = [
+        r
+        for r in rows
+        if not r["reference"] and r["kind"] == "rate" and r["diff"] is not None
+        and r["diff_lo"] is not None
+    ]  # fmt: skip
+    if not pts:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 0.28 * len(pts) + 1.3))
+    for i, r in enumerate(pts):
+        d, lo, hi = (100 * r[k] for k in ("diff", "diff_lo", "diff_hi"))
+        color = "tab:blue" if r["significant"] else "tab:gray"
+        ax.errorbar([d], [i], xerr=[[d - lo], [hi - d]], fmt="o", color=color, capsize=2,
+                    markerfacecolor=color if r["significant"] else "white")  # fmt: skip
+    labels = [f"{r['ablation']}: {r['model']}: {r['metric']}" + ("" if r["test"] == "paired" else f" ({r['test']})")
+              for r in pts]  # fmt: skip
+    ax.set_yticks(range(len(pts)), labels, fontsize=6)
+    ax.invert_yaxis()
+    ax.axvline(0, color="k", linewidth=0.8)
+    ax.set_xlabel("difference to the reference [pp] (95% interval; hollow: n.s.)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return True

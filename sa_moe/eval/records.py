@@ -77,7 +77,9 @@ class EvalEpisode:
     fields: the task's metric fields plus what the evaluation measured live (a context question's
     accepted answers, ``vqa_accepted``); success: the goal reached within the step limit (None
     for tasks that do not act); chain_completed: subtasks completed in a row (CALVIN chains);
-    error: why the episode crashed (it then counts as a failure).
+    error: why the episode crashed (it then counts as a failure); frames: the front camera per
+    block, downsampled, for the report's GIF (``sa_moe.eval.gifs``; the first episodes of each
+    task only, None otherwise).
     """
 
     task: str
@@ -105,6 +107,7 @@ class EvalEpisode:
     latency: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     wall_s: float = 0.0
+    frames: dict[str, Any] | None = None
 
     @property
     def key(self) -> tuple[str, int]:

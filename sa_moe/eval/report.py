@@ -5,7 +5,9 @@ Tables are shaped like the paper's: one row per run, one column per benchmark (s
 defect kind); a cell is the value with its 95% interval and n. In a comparison every run after
 the first also shows its difference to the first on the episodes both ran (paired bootstrap on
 shared seeds), marked ``n.s.`` where that interval contains 0. ``n/a``: the policy cannot be
-scored on it (the scripted demonstrator on speech); ``-``: not evaluated.
+scored on it (the scripted demonstrator on speech); ``-``: not evaluated. Runs that form the
+paper's ablation pairs also get the ablation tables (``sa_moe.eval.ablations``); a run's report
+links the GIFs of the records that keep frames (``sa_moe.eval.gifs``).
 """
 
 from __future__ import annotations
@@ -213,11 +215,13 @@ def write_report(
 ) -> dict[str, Path]:
     """``out/report.md`` of one evaluation from its ``metrics.json`` metrics, and the plots it
     links (``plots``); ``na``: the metrics that do not apply to the policy; returns the paths."""
+    from .gifs import write_gifs
     from .plots import write_plots
 
     out = Path(out)
     label = f"{plan.experiment} ({plan.settings.policy})"
     view = RunView(label, dict(metrics), na=set(na))
+    gifs = write_gifs(out, episodes) if plots else []
     plots = write_plots(out, episodes, view.metrics) if plots else []
     seeds = sorted({e.seed for e in episodes})
     crashed = [e for e in episodes if e.error]
@@ -239,6 +243,13 @@ def write_report(
     if plots:
         lines += ["", "## Plots", ""]
         lines += [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in plots]
+    if gifs:
+        lines += ["", "## Episode GIFs", "",
+                  "The front camera at the end of each block, with what was heard and said in it "
+                  "(the first episodes of each task keep a downsampled frame strip).", ""]  # fmt: skip
+        for p in gifs:
+            name = p.stem.removeprefix("episode-")
+            lines.append(f"[![{name}]({p.relative_to(out).as_posix()})](episodes/{name}.json)")
     if crashed:
         lines += ["", "## Crashed episodes", ""]
         for e in crashed:
@@ -263,7 +274,7 @@ def write_report(
         )
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
-    return {"report": path, **{f"plot_{p.stem}": p for p in plots}}
+    return {"report": path, **{f"plot_{p.stem}": p for p in [*plots, *gifs]}}
 
 
 # ---------------------------------------------------------------------------------- comparisons
@@ -276,6 +287,7 @@ class Run:
     plan: dict[str, Any]
     episodes: list[EvalEpisode]
     label: str = ""
+    _objects: dict[str, Any] | None = field(default=None, repr=False)
 
     def metric_objects(self) -> dict[str, Any]:
         """The metrics recomputed from the records (their per-episode samples pair runs)."""
@@ -286,10 +298,18 @@ class Run:
         judge = resolve_judge(self.plan.get("judge", "containment"))
         return compute_metrics(self.episodes, tasks, policy=policy, judge=judge)
 
+    def objects(self) -> dict[str, Any]:
+        """``metric_objects()``, computed once."""
+        if self._objects is None:
+            self._objects = self.metric_objects()
+        return self._objects
+
 
 def find_runs(paths: Sequence[str | Path]) -> list[Path]:
     """The ``metrics.json`` files under ``paths``: a file itself, ``DIR/metrics.json``, else every
-    ``**/eval/metrics.json`` (a pipeline), else every ``**/metrics.json`` (a Hydra multirun)."""
+    ``**/eval/metrics.json`` (a pipeline), else every ``**/metrics.json`` (a Hydra multirun: the
+    sweep directory with ``multirun.yaml`` and one numbered directory per job, taken in job
+    order, ``2`` before ``10``)."""
     found: list[Path] = []
     for p in map(Path, paths):
         if p.is_file():
@@ -297,7 +317,8 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         elif (p / "metrics.json").is_file():
             found.append(p / "metrics.json")
         elif p.is_dir():
-            hits = sorted(p.glob("**/eval/metrics.json")) or sorted(p.glob("**/metrics.json"))
+            hits = sorted(p.glob("**/eval/metrics.json"), key=_job_order)
+            hits = hits or sorted(p.glob("**/metrics.json"), key=_job_order)
             hits = [h for h in hits if _is_metrics(h)]
             if not hits:
                 raise EvalError(
@@ -307,6 +328,11 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         else:
             raise EvalError(f"{p}: no such file or directory; give evaluation out directories")
     return list(dict.fromkeys(found))
+
+
+def _job_order(path: Path) -> tuple:
+    """Sort key: path parts, numbers as numbers (Hydra's job directories 0, 1, ..., 10)."""
+    return tuple((0, int(x), "") if x.isdigit() else (1, 0, x) for x in path.parts)
 
 
 def _is_metrics(path: Path) -> bool:
@@ -364,10 +390,10 @@ def compare(paths: Sequence[str | Path]) -> tuple[list[RunView], list[dict[str, 
         raise EvalError("sa-moe report: no evaluation given; pass RUN_DIR ...")
     for r, lab in zip(runs, _labels(runs), strict=True):
         r.label = lab
-    base = runs[0].metric_objects() if runs[0].episodes else {}
+    base = runs[0].objects() if runs[0].episodes else {}
     views, rows = [], []
     for i, r in enumerate(runs):
-        mine = r.metric_objects() if r.episodes else {}
+        mine = r.objects() if r.episodes else {}
         diffs: dict[str, Difference] = {}
         if i > 0:
             for name, m in mine.items():
@@ -400,20 +426,30 @@ def compare(paths: Sequence[str | Path]) -> tuple[list[RunView], list[dict[str, 
     return views, rows, runs
 
 
-def write_comparison(paths: Sequence[str | Path], out: str | Path | None = None) -> dict[str, Path]:
-    """``sa-moe report``: ``report.md``, ``report.csv`` and ``report.png`` in ``out``."""
-    from .plots import comparison_plot
-
-    views, rows, runs = compare(paths)
-    out = Path(out) if out else Path(f"runs/report/{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """``rows`` as CSV (the first row's keys as the header)."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else ["run"])
     writer.writeheader()
     writer.writerows(rows)
+    path.write_text(buf.getvalue())
+    return path
+
+
+def write_comparison(paths: Sequence[str | Path], out: str | Path | None = None) -> dict[str, Path]:
+    """``sa-moe report``: ``report.md``, ``report.csv`` and ``report.png`` in ``out``; where the
+    runs form the paper's ablation pairs (``sa_moe.eval.ablations``) also their tables in
+    ``report.md``, ``ablations.csv`` and ``ablations.png`` (each difference with its interval)."""
+    from .ablations import ablation_tables
+    from .plots import ablation_plot, comparison_plot
+
+    views, rows, runs = compare(paths)
+    out = Path(out) if out else Path(f"runs/report/{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
     paths_out = {"csv": out / "report.csv", "report": out / "report.md", "plot": out / "report.png"}
-    paths_out["csv"].write_text(buf.getvalue())
+    write_csv(paths_out["csv"], rows)
     plotted = comparison_plot(views, paths_out["plot"])
+    ablation_md, ablation_rows = ablation_tables(runs)
     first = runs[0].label
     lines = [
         "# Comparison",
@@ -436,6 +472,12 @@ def write_comparison(paths: Sequence[str | Path], out: str | Path | None = None)
     ]
     if plotted:
         lines += ["", "![comparison](report.png)"]
+    if ablation_md:
+        paths_out["ablations_csv"] = write_csv(out / "ablations.csv", ablation_rows)
+        lines += ["", ablation_md]
+        if ablation_plot(ablation_rows, out / "ablations.png"):
+            paths_out["ablations_plot"] = out / "ablations.png"
+            lines += ["", "![ablations](ablations.png)"]
     paths_out["report"].write_text("\n".join(lines) + "\n")
     if not plotted:
         paths_out.pop("plot")

@@ -553,8 +553,46 @@ def load_weights(path: Path, params: Sequence[TrainParam]) -> tuple[list[str], l
 
 
 def read_config(path: Path) -> dict[str, Any]:
-    """The config a checkpoint was written with (plain data)."""
-    return yaml.safe_load((Path(path) / CONFIG).read_text()) or {}
+    """The config a checkpoint was written with (plain data; a distributed checkpoint's is the
+    run's ``out/config.yaml``)."""
+    path = Path(path)
+    if not (path / CONFIG).is_file() and (path.parent.parent / CONFIG).is_file():
+        path = path.parent.parent
+    return yaml.safe_load((path / CONFIG).read_text()) or {}
+
+
+def init_paths(path: Path, config: dict[str, Any] | None = None, depth: int = 8) -> list[Path]:
+    """The checkpoints the one at ``path`` was started from (its config's ``train.init``, that
+    one's, ...), the first one first. A run saves only what it trained (stage 3: the speech
+    output), so the rest of its weights are there. A missing one is an error naming it."""
+    chain: list[Path] = []
+    seen = {Path(path).resolve()}
+    cur = Path(path)
+    while True:
+        if config is None:
+            config = read_config(cur)
+        init = (config.get("train") or {}).get("init")
+        config = None
+        if init in (None, "", "none"):
+            return chain[::-1]
+        if len(chain) >= depth:
+            raise CheckpointError(f"{path}: its train.init chain is longer than {depth}")
+        given = Path(str(init)).expanduser()
+        found = find_checkpoint(given) if given.exists() else None
+        if found is None:
+            raise CheckpointError(
+                f"{cur} trained only part of the model, starting from train.init={init}, which "
+                f"{'holds no complete checkpoint' if given.exists() else 'no longer exists'}; "
+                "the rest of its weights are there: restore that directory (or run from the "
+                "directory the relative path was given in), or export the run while it exists "
+                "(sa-moe export CKPT out=DIR holds the whole chain)"
+            )
+        nxt = found[0]
+        if nxt.resolve() in seen:
+            raise CheckpointError(f"{path}: its train.init chain loops at {init}")
+        seen.add(nxt.resolve())
+        chain.append(nxt)
+        cur = nxt
 
 
 __all__ = [
@@ -573,6 +611,7 @@ __all__ = [
     "find_checkpoint",
     "finish_checkpoint",
     "is_dcp",
+    "init_paths",
     "load_checkpoint",
     "load_rank_rng",
     "load_weights",

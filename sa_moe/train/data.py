@@ -169,6 +169,12 @@ class EpisodeSet:
     def __len__(self) -> int:
         return len(self.refs)
 
+    def select(self, keep: Sequence[int]) -> None:
+        """Keep only ``refs[i]`` for ``i`` in ``keep`` (in that order); the datasets and their
+        fingerprint stay (a resumed run selects the same way)."""
+        self.refs = [self.refs[i] for i in keep]
+        self._examples.clear()
+
     def example(self, i: int) -> TrainingExample:
         """The ``TrainingExample`` of ``refs[i]`` (converted again when it left the LRU)."""
         if i in self._examples:

@@ -53,6 +53,7 @@ from sa_moe.train.params import (
 from sa_moe.train.recipe import RESUMABLE_CHANGES, Recipe, TrainConfigError
 
 METRICS = "metrics.jsonl"
+TENSORBOARD = "tensorboard"
 CONFIG = "config.yaml"
 IGNORE_INDEX = -100
 
@@ -162,6 +163,10 @@ class Trainer:
 
     rank: int = 0
     world: int = 1
+    #: what ``setup`` builds (``sa_moe.build.build`` parts); stage 3 adds ``voice``
+    build_parts: tuple[str, ...] = ("model", "tokenizers", "encoders", "modalities", "layout")
+    #: whether the step's loss is the speech output's (stage 3) rather than the experts' text/action
+    trains_speech_output: bool = False
 
     def __init__(
         self,
@@ -176,6 +181,11 @@ class Trainer:
         self.console = console or Console(width=140)
         self.on_step = on_step
         self.recipe = Recipe.from_config(cfg.train)
+        if self.recipe.stage == 3 and not self.trains_speech_output:
+            raise TrainConfigError(
+                f"train.stage=3 trains the speech output, which {type(self).__name__} does not; "
+                "run it with sa_moe.train.stage3.Stage3Trainer (sa-moe train picks it by the stage)"
+            )
         self.step = 0
         self.history: list[dict[str, Any]] = []
         self.resumed_from: Path | None = None
@@ -266,16 +276,18 @@ class Trainer:
             self.notice("train.precision=bf16 runs in fp32 on CPU (bf16 autocast is for CUDA)")
         seed_everything(int(self.cfg.get("seed") or 0))
 
-        system = build(self.cfg, parts=("model", "tokenizers", "encoders", "modalities", "layout"))
+        self._open_tensorboard()
+        system = build(self.cfg, parts=self.build_parts)
         self.system = system
         apply_lora_from_config(system, self.cfg, r)
         self.params: list[TrainParam] = set_trainable_kinds(system, r)
         every = collect_parameters(system, r.trainable)
-        if found_init is not None:
-            loaded, unknown = ckpt.load_weights(found_init[0], every)
-            self.console.print(f"init: {len(loaded)} tensors from {found_init[0]}", highlight=False)
-            if unknown:
-                self.notice(f"{len(unknown)} tensors of train.init are not in this system")
+        if found_init is not None:  # its own train.init chain first (what it did not train)
+            for path in [*ckpt.init_paths(found_init[0]), found_init[0]]:
+                loaded, unknown = ckpt.load_weights(path, every)
+                self.console.print(f"init: {len(loaded)} tensors from {path}", highlight=False)
+                if unknown:
+                    self.notice(f"{len(unknown)} tensors of {path} are not in this system")
         self.console.print(parameter_table(every, r.trainable))
         for kind in absent_kinds(every, r.trainable):
             self.notice(f"train.trainable names {kind!r}, which this system does not have")
@@ -378,20 +390,47 @@ class Trainer:
             self._barrier()
         if self.val is None and r.val_every:
             self.notice("no validation data (train.val_data): no val/loss")
-        self.sampler = BatchSampler(
-            self.data.refs,
-            r.batch_size,
-            seed=int(cfg.get("seed") or 0),
-            weights=r.tasks,
-            bucket_batches=r.bucket_batches,
-            rank=self.rank,
-            world=self.world,
-        )
+        self._filter_data()
+        self._make_sampler()
+        counts = self.data.task_counts()
         self.console.print(
             f"data: {len(self.data)} episodes {counts}, {self.sampler.steps_per_epoch} steps per "
             f"epoch of {r.batch_size}; validation: {len(self.val) if self.val else 0} episodes",
             highlight=False,
         )
+
+    def _filter_data(self) -> None:
+        """Drop the indexed episodes this trainer cannot learn from (stage 3: those with no
+        spoken answer); the base trainer keeps every one."""
+
+    def _make_sampler(self) -> None:
+        """The batch order over ``self.data.refs`` (seeded, mixture-weighted, bucketed)."""
+        r = self.recipe
+        self.sampler = BatchSampler(
+            self.data.refs,
+            r.batch_size,
+            seed=int(self.cfg.get("seed") or 0),
+            weights=r.tasks,
+            bucket_batches=r.bucket_batches,
+            rank=self.rank,
+            world=self.world,
+        )
+
+    def _open_tensorboard(self) -> None:
+        """``train.tensorboard=true``: a ``SummaryWriter`` into ``out/tensorboard`` (rank 0),
+        checked before the build so a missing package costs nothing."""
+        self.tb = None
+        if not self.recipe.tensorboard or not self.is_main:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise TrainConfigError(
+                f"train.tensorboard=true needs the tensorboard package ({exc}); pip install "
+                "'sa-moe[tensorboard]' (or tensorboard), or leave train.tensorboard=false: "
+                "out/metrics.jsonl has the same numbers"
+            ) from None
+        self.tb = SummaryWriter(log_dir=str(self.out / TENSORBOARD))
 
     def _data_fingerprint(self) -> dict[str, Any]:
         return {
@@ -534,6 +573,12 @@ class Trainer:
             f.write(json.dumps(metrics) + "\n")
             f.flush()
             os.fsync(f.fileno())
+        if getattr(self, "tb", None) is not None:
+            step = int(metrics.get("step", self.step))
+            for k, v in metrics.items():
+                if k != "step" and isinstance(v, int | float) and not isinstance(v, bool):
+                    self.tb.add_scalar(k, float(v), step)
+            self.tb.flush()
 
     def train(self) -> list[dict[str, Any]]:
         """Steps ``step + 1 .. max_steps``; returns every logged metrics line of the run."""
@@ -574,6 +619,8 @@ class Trainer:
         finally:
             if bar is not None:
                 bar.stop()
+            if getattr(self, "tb", None) is not None:
+                self.tb.flush()
         return self.history
 
 
@@ -603,10 +650,18 @@ def _progress(console: Console, enabled: bool) -> Any:
 
 
 def train(cfg: DictConfig, out: str | Path, console: Console | None = None) -> Trainer:
-    """Set up and run a training run into ``out``; returns the finished ``Trainer``."""
+    """Set up and run a training run into ``out``; returns the finished ``Trainer`` (stages 1
+    and 2; stage 3 is ``sa_moe.train.stage3.Stage3Trainer``)."""
     trainer = Trainer(cfg, out, console).setup()
     trainer.train()
     return trainer
 
 
-__all__ = ["LossSums", "TrainError", "Trainer", "seed_everything", "sequence_losses", "train"]
+__all__ = [
+    "LossSums",
+    "TrainError",
+    "Trainer",
+    "seed_everything",
+    "sequence_losses",
+    "train",
+]

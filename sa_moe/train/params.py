@@ -187,8 +187,7 @@ def set_trainable_kinds(system: System, recipe: Recipe) -> list[TrainParam]:
             f"train.trainable={list(recipe.trainable)} selects no parameter of this system (its "
             f"kinds: {', '.join(present)}); "
             + (
-                "the synthesizer kinds need an experiment with a speech_output (stage 3 waits for "
-                "the speech synthesizer); "
+                "the synthesizer kinds need a trainable speech output (add speech_output=embedded); "
                 if kinds & {"synthesizer", "synthesizer_connector"}
                 else ""
             )

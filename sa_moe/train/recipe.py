@@ -40,6 +40,7 @@ RESUMABLE_CHANGES = (
     "train.threads",
     "train.val_every",
     "train.strategy",
+    "train.tensorboard",
 )
 #: every key of ``cfg.train`` with its default (a recipe that leaves one out gets this)
 DEFAULTS: dict[str, Any] = {
@@ -60,8 +61,11 @@ DEFAULTS: dict[str, Any] = {
     "threads": "auto",
     "strategy": "auto",
     "trust_dcp": False,
+    "tensorboard": False,
     # the recipe (train/*.yaml)
     "stage": None,
+    "expert": None,
+    "mel_weight": 1.0,
     "trainable": [],
     "frozen": [],
     "tasks": None,
@@ -84,6 +88,13 @@ DEFAULTS: dict[str, Any] = {
     "max_grad_norm": 1.0,
     "precision": "fp32",
     "bucket_batches": 8,
+}
+
+
+#: ``train.expert`` -> the single-expert experiment stage 1 builds for it, and its default tasks
+ALONE: dict[str, tuple[str, dict[str, float]]] = {
+    "speech": ("speech_alone", {"asr": 1.0, "spoken_qa": 1.0}),
+    "action": ("action_alone", {"speech_manipulation": 1.0}),
 }
 
 
@@ -163,6 +174,9 @@ class Recipe:
     strategy: str = "auto"
     trust_dcp: bool = False
     stage: int | None = None
+    expert: str | None = None
+    mel_weight: float = 1.0
+    tensorboard: bool = False
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -280,6 +294,27 @@ class Recipe:
                 f"train.strategy={strategy!r}; choose one of {', '.join(STRATEGIES)} (auto: DDP "
                 "under torchrun; docs/training.md)"
             )
+        stage = None if t["stage"] is None else _int(t, "stage", 1)
+        if stage is not None and stage > 3:
+            raise TrainConfigError(f"train.stage={stage}; the stages are 1, 2 and 3")
+        expert = t["expert"]
+        if expert in ("", "none"):
+            expert = None
+        if expert is not None:
+            expert = str(expert)
+            if expert not in ALONE:
+                raise TrainConfigError(
+                    f"train.expert={expert!r}{_hint(expert, list(ALONE))}; stage 1 trains one "
+                    f"expert alone: train.expert={'|'.join(ALONE)} (or leave it null)"
+                )
+            if stage != 1:
+                raise TrainConfigError(
+                    f"train.expert={expert} with train.stage={stage}: an expert trains alone in "
+                    "stage 1 only; use train=stage1 (or small_stage1), or leave train.expert null"
+                )
+        mel_weight = _float(t, "mel_weight", "train.mel_weight")
+        if not mel_weight >= 0:
+            raise TrainConfigError(f"train.mel_weight={mel_weight} must be >= 0")
         return cls(
             trainable=tuple(trainable),
             frozen=tuple(frozen),
@@ -310,7 +345,10 @@ class Recipe:
             threads=threads,
             strategy=strategy,
             trust_dcp=bool(t["trust_dcp"]),
-            stage=None if t["stage"] is None else int(t["stage"]),
+            stage=stage,
+            expert=expert,
+            mel_weight=mel_weight,
+            tensorboard=bool(t["tensorboard"]),
             raw=t,
         )
 
@@ -401,6 +439,7 @@ def _tasks(value: Any) -> dict[str, float] | None:
 
 
 __all__ = [
+    "ALONE",
     "DEFAULTS",
     "RESUMABLE_CHANGES",
     "STRATEGIES",

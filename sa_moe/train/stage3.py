@@ -12,13 +12,24 @@ chunk that holds its last character) and quantised by the unit codebook; the dec
 render's log-mel from its units.
 
 The loss of a batch is ``unit cross-entropy (token mean over units and <eoc>) + mel_weight *
-log-mel L1 (frame mean)``. ``train_speech_output`` is the whole recipe as one function (AdamW,
-linear warm-up, clipping, a seeded order) for ``sa-moe train train=stage3`` to call, and for tests.
+log-mel L1 (frame mean)``, both means over the whole optimiser batch whatever the micro-batching.
+
+Two ways to run it:
+
+- ``Stage3Trainer``: what ``sa-moe train train=stage3|small_stage3`` runs. It is the ``Trainer``
+  (checked recipe, the parameter table, datasets and their token caches, mixture-weighted seeded
+  batches, AdamW with the closed-form schedule, ``metrics.jsonl``, validation, atomic keep-last-K
+  checkpoints of the speech output only, exact resume) with the stage-3 example and loss: each
+  episode's ``SpeechExample`` is computed once (the experts are frozen, so it never changes) and
+  episodes without a spoken answer are dropped before the batch order is made.
+- ``train_speech_output``: the same loss as one plain function over in-memory episodes (tests,
+  notebooks).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -26,6 +37,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from sa_moe.errors import SaMoeError
+from sa_moe.train.data import kept_rng, micro_batches
+from sa_moe.train.loop import Trainer, TrainError
 
 if TYPE_CHECKING:
     from sa_moe.build import System
@@ -182,11 +195,10 @@ def speech_example(
     return result
 
 
-def stage3_loss(
-    speech_output: Any, examples: Sequence[SpeechExample], mel_weight: float = 1.0
-) -> tuple[torch.Tensor, dict[str, float]]:
-    """The batch loss ``unit CE + mel_weight * mel L1`` and its parts (``unit_loss``, ``mel_loss``,
-    ``units``, ``frames``)."""
+def stage3_sums(
+    speech_output: Any, examples: Sequence[SpeechExample]
+) -> tuple[torch.Tensor, int, torch.Tensor, int]:
+    """(unit CE summed, its targets, mel L1 summed over frames, frames) of ``examples``."""
     streams = [ex.chunks for ex in examples if ex.chunks]
     if not streams:
         raise Stage3Error(
@@ -195,6 +207,23 @@ def stage3_loss(
         )
     ce, n = speech_output.unit_loss(streams)
     l1, frames = speech_output.mel_loss([m for ex in examples for m in ex.mels])
+    return ce, n, l1, frames
+
+
+def example_counts(example: SpeechExample, frames_per_unit: int = 4) -> tuple[int, int]:
+    """The (unit targets, mel frames) ``example`` adds to the loss's denominators: each chunk's
+    units plus its ``<eoc>``, and ``frames_per_unit`` frames per unit of each answer."""
+    units = sum(len(c.units or ()) + 1 for c in example.chunks)
+    frames = sum(frames_per_unit * len(u) for u, _ in example.mels)
+    return units, frames
+
+
+def stage3_loss(
+    speech_output: Any, examples: Sequence[SpeechExample], mel_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The batch loss ``unit CE + mel_weight * mel L1`` and its parts (``unit_loss``, ``mel_loss``,
+    ``units``, ``frames``)."""
+    ce, n, l1, frames = stage3_sums(speech_output, examples)
     unit = ce / max(n, 1)
     mel = l1 / max(frames, 1)
     loss = unit + mel_weight * mel
@@ -291,6 +320,138 @@ def train_speech_output(
     return Stage3Result(metrics, len(examples))
 
 
+class Stage3Sums:
+    """A stage-3 step's summed unit cross-entropy and mel L1 with their counts (the
+    ``LossSums`` interface ``Trainer._finish_step`` logs: ``metrics`` and ``rows``)."""
+
+    def __init__(self, mel_weight: float) -> None:
+        self.mel_weight = mel_weight
+        self.ce = 0.0
+        self.units = 0
+        self.l1 = 0.0
+        self.frames = 0
+        self.tasks: dict[str, list[float]] = {}
+
+    def add(self, ce: float, units: int, l1: float, frames: int, task: str | None = None) -> None:
+        self.ce += ce
+        self.units += units
+        self.l1 += l1
+        self.frames += frames
+        if task is not None:
+            t = self.tasks.setdefault(task, [0.0, 0])
+            t[0] += ce
+            t[1] += units
+
+    @property
+    def rows(self) -> int:
+        """Units predicted (logged as ``tokens``)."""
+        return self.units
+
+    def metrics(self, prefix: str = "") -> dict[str, float]:
+        """``loss`` (unit CE + mel_weight * mel L1), ``unit_loss``, ``mel_loss``, and the unit
+        loss per task (``unit_loss/<task>``)."""
+        unit = self.ce / max(self.units, 1)
+        mel = self.l1 / max(self.frames, 1)
+        out = {
+            f"{prefix}loss": unit + self.mel_weight * mel,
+            f"{prefix}unit_loss": unit,
+            f"{prefix}mel_loss": mel,
+        }
+        for task, (s, n) in self.tasks.items():
+            if n:
+                out[f"{prefix}unit_loss/{task}"] = s / n
+        return out
+
+
+class Stage3Trainer(Trainer):
+    """``sa-moe train train=stage3``: the speech output trains, everything else frozen (see the
+    module docstring). Needs an experiment with a trainable ``speech_output`` (``embedded``);
+    ``train.init`` is normally the stage-2 run whose experts condition it."""
+
+    build_parts = (*Trainer.build_parts, "voice")
+    trains_speech_output = True
+
+    def _filter_data(self) -> None:
+        self.speech_output = _check_speech_output(self.system)
+        self.targets = AnswerTargets(self.speech_output.codebook)
+        self.frames_per_unit = int(self.speech_output.codebook.mel_config.frames_per_unit)
+        self._speech: dict[tuple[int, int, int], SpeechExample] = {}
+        for which, data in (("train", self.data), ("validation", self.val)):
+            if data is None:
+                continue
+            keep = [i for i in range(len(data)) if self.example_of(data, i).chunks]
+            if len(keep) < len(data):
+                self.notice(
+                    f"{len(data) - len(keep)} of the {len(data)} {which} episodes speak no answer; "
+                    "stage 3 leaves them out"
+                )
+            if not keep:
+                raise Stage3Error(
+                    f"none of the {len(data)} {which} episodes speaks an answer; stage 3 trains on "
+                    "tasks whose episodes answer: train.tasks={spoken_qa: 1.0, "
+                    "speaking_while_acting: 1.0, ...}"
+                )
+            data.select(keep)
+
+    def example_of(self, data: Any, i: int) -> SpeechExample:
+        """The ``SpeechExample`` of ``data.refs[i]`` (computed once per episode)."""
+        ref = data.refs[i]
+        key = (id(data), ref.dataset, ref.index)
+        if key not in self._speech:
+            cache = data.caches[ref.dataset]
+            episode = data.datasets[ref.dataset].episode(ref.index)
+            with kept_rng():  # never moves the training RNG (exact resume)
+                self._speech[key] = speech_example(
+                    self.system,
+                    episode,
+                    self.targets,
+                    cache=cache,
+                    key=ref.index if cache is not None else None,
+                )
+        return self._speech[key]
+
+    def _loss_sums(self, data: Any, batch: Sequence[int], backward: bool) -> Stage3Sums:
+        r = self.recipe
+        exs = {i: self.example_of(data, i) for i in batch}
+        counts = [example_counts(exs[i], self.frames_per_unit) for i in batch]
+        n_all = max(sum(c[0] for c in counts), 1)
+        f_all = max(sum(c[1] for c in counts), 1)
+        sums = Stage3Sums(r.mel_weight)
+        for items in micro_batches(data.refs, batch, r.micro_batch_size):
+            ce, n, l1, frames = stage3_sums(self.speech_output, [exs[i] for i in items])
+            want = [example_counts(exs[i], self.frames_per_unit) for i in items]
+            if (n, frames) != (sum(w[0] for w in want), sum(w[1] for w in want)):
+                raise TrainError(
+                    f"stage 3: a micro-batch has {n} unit targets and {frames} mel frames, its "
+                    f"examples count {want}; the speech output's losses changed their counting"
+                )
+            if backward:
+                (ce / n_all + r.mel_weight * l1 / f_all).backward()
+            task = data.refs[items[0]].task if len({data.refs[i].task for i in items}) == 1 else None
+            sums.add(float(ce.detach()), n, float(l1.detach()), frames, task)
+        return sums
+
+    def train_step(self, step: int) -> dict[str, Any]:
+        """Optimiser step ``step`` (1-based) of the speech output; returns its metrics."""
+        t0 = time.perf_counter()
+        lr = self.recipe.schedule.lr_at(step)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        self._set_mode(True)
+        sums = self._loss_sums(self.data, self.sampler.batch(step - 1), backward=True)
+        return self._finish_step(step, lr, t0, sums)
+
+    def validate(self) -> dict[str, float]:
+        """``val/loss``, ``val/unit_loss``, ``val/mel_loss`` over the validation episodes."""
+        if self.val is None:
+            return {}
+        self._set_mode(False)
+        with torch.no_grad():
+            sums = self._loss_sums(self.val, range(len(self.val)), backward=False)
+        self._set_mode(True)
+        return sums.metrics("val/")
+
+
 __all__ = [
     "AnswerTarget",
     "AnswerTargets",
@@ -298,7 +459,11 @@ __all__ = [
     "Stage3Error",
     "answer_chunk_units",
     "Stage3Result",
+    "Stage3Sums",
+    "Stage3Trainer",
+    "example_counts",
     "speech_example",
+    "stage3_sums",
     "stage3_loss",
     "train_speech_output",
 ]

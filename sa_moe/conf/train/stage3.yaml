@@ -5,7 +5,7 @@
 stage: 3
 trainable: [synthesizer_connector, synthesizer]
 frozen: [encoder, base, embeddings, new_token_rows, lora, adapter]
-tasks: {spoken_qa: 1.0, speaking_while_acting: 1.0}
+tasks: {spoken_qa: 1.0, speaking_while_acting: 1.0, context_vqa: 1.0, defective_instruction: 1.0, barge_in: 1.0}   # the mixture minus speech manipulation (no answer)
 optimizer:
   name: adamw
   lr: 2.0e-4
