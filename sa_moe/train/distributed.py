@@ -55,7 +55,7 @@ from sa_moe.errors import SaMoeError
 from sa_moe.train import checkpoint as ckpt
 from sa_moe.train.data import EpisodeSet, micro_batches, rank_micro_batches
 from sa_moe.train.loop import LossSums, Trainer, seed_everything
-from sa_moe.train.params import collect_parameters, trainable_modules
+from sa_moe.train.params import TrainParam, collect_parameters, trainable_modules
 from sa_moe.train.recipe import TrainConfigError
 
 
@@ -347,12 +347,70 @@ class DistributedTrainer(Trainer):
         return loaded
 
     # ---- FSDP state --------------------------------------------------------------------------
-    def _dcp_state(self) -> dict[str, Any]:
+    def _full_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """(model, optimiser) sharded state dicts of what trains (``get_state_dict``)."""
         from torch.distributed.checkpoint.state_dict import StateDictOptions, get_state_dict
 
         opts = StateDictOptions(ignore_frozen_params=True)
-        model, optim = get_state_dict(self.root, self.optimizer, options=opts)
-        return {"model": model, "optim": optim}
+        return get_state_dict(self.root, self.optimizer, options=opts)
+
+    def _dcp_state(
+        self, full: tuple[dict[str, Any], dict[str, Any]] | None = None
+    ) -> dict[str, Any]:
+        """What DCP writes: the sharded state of what trains, except that a ``new_token_rows``
+        matrix (and its AdamW moments) is only its trained rows, gathered ``[rows, d]`` under
+        ``rows`` (the rest of the matrix never changes: its gradient is masked), so a paper-size
+        checkpoint holds the added tokens' rows, not the 128k-row embeddings and heads."""
+        model, optim = full if full is not None else self._full_state()
+        cut = {self._fqn[tp.name]: tp for tp in self.params if tp.rows is not None}
+        rows: dict[str, torch.Tensor] = {}
+        kept_model = {k: v for k, v in model.items() if k not in cut}
+        for fqn, tp in cut.items():
+            rows[f"model.{fqn}"] = self._gather_rows(tp, model[fqn])
+        state = {}
+        for fqn, st in optim.get("state", {}).items():
+            if fqn not in cut:
+                state[fqn] = st
+                continue
+            shape = tuple(cut[fqn].param.shape)
+            state[fqn] = {}
+            for k, v in st.items():
+                if isinstance(v, torch.Tensor) and tuple(v.shape) == shape:
+                    rows[f"optim.{fqn}.{k}"] = self._gather_rows(cut[fqn], v)
+                else:
+                    state[fqn][k] = v
+        kept_optim = {**optim, "state": state}
+        return {"model": kept_model, "optim": kept_optim, "rows": rows}
+
+    def _local_span(
+        self, tp: TrainParam, t: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(local shard of ``t``, positions of ``tp.rows`` held here, their local indices).
+        FSDP2 shards dim 0 in ``torch.chunk`` pieces; DDP and one process hold it whole."""
+        local = t.to_local() if hasattr(t, "to_local") else t
+        rows = tp.rows.to(local.device)
+        if local.shape[0] == t.shape[0]:
+            return local, torch.ones_like(rows, dtype=torch.bool), rows
+        chunk = math.ceil(t.shape[0] / self.world)
+        start = chunk * self.rank
+        here = (rows >= start) & (rows < start + local.shape[0])
+        return local, here, rows[here] - start
+
+    def _gather_rows(self, tp: TrainParam, t: torch.Tensor) -> torch.Tensor:
+        """The ``tp.rows`` of dim-0-sharded ``t``, whole ``[rows, ...]`` on every rank (each row
+        lives on one rank: an all-reduce of zeros elsewhere)."""
+        local, here, idx = self._local_span(tp, t)
+        out = torch.zeros((len(tp.rows), *local.shape[1:]), dtype=local.dtype, device=local.device)
+        out[here] = local[idx].detach()
+        if local.shape[0] != t.shape[0]:
+            dist.all_reduce(out)
+        return out
+
+    def _scatter_rows(self, tp: TrainParam, t: torch.Tensor, whole: torch.Tensor) -> None:
+        """Write ``whole`` (``[rows, ...]``) into the ``tp.rows`` of ``t``'s local shard."""
+        local, here, idx = self._local_span(tp, t)
+        with torch.no_grad():
+            local[idx] = whole.to(local.device, local.dtype)[here]
 
     def _load_dcp(self, path: Path) -> ckpt.Loaded:
         import json
@@ -361,15 +419,28 @@ class DistributedTrainer(Trainer):
         from safetensors.torch import load_file
         from torch.distributed.checkpoint.state_dict import StateDictOptions, set_state_dict
 
-        state = self._dcp_state()
+        model, optim = self._full_state()
+        state = self._dcp_state((model, optim))  # the same tensors, the rows cut out
+        if not (path / ckpt.DCP / ".metadata").is_file():
+            raise ckpt.CheckpointError(f"checkpoint {path}: {ckpt.DCP}/.metadata is missing")
         dcp.load(state, checkpoint_id=str(path / ckpt.DCP))
-        keys = set_state_dict(
+        keys = set_state_dict(  # the rows matrices get their current values, then their rows
             self.root,
             self.optimizer,
-            model_state_dict=state["model"],
-            optim_state_dict=state["optim"],
+            model_state_dict=model,
+            optim_state_dict=optim,
             options=StateDictOptions(ignore_frozen_params=True, strict=False),
         )
+        for tp in self.params:
+            if tp.rows is None:
+                continue
+            fqn = self._fqn[tp.name]
+            self._scatter_rows(tp, tp.param, state["rows"][f"model.{fqn}"])
+            opt_state = self.optimizer.state.get(tp.param, {})
+            for k, v in opt_state.items():
+                key = f"optim.{fqn}.{k}"
+                if key in state["rows"]:
+                    self._scatter_rows(tp, v, state["rows"][key])
         trained = set(self._fqn.values())
         missing = sorted(k for k in keys.missing_keys if k in trained)
         if missing or keys.unexpected_keys:
@@ -404,13 +475,9 @@ class DistributedTrainer(Trainer):
             g = tp.param.grad
             if tp.rows is None or g is None:
                 continue
-            local = g.to_local() if hasattr(g, "to_local") else g
-            chunk = math.ceil(tp.param.shape[0] / self.world)
-            start = chunk * self.rank
+            local, _, idx = self._local_span(tp, g)
             keep = torch.zeros(local.shape[0], dtype=torch.bool, device=local.device)
-            rows = tp.rows.to(local.device)
-            rows = rows[(rows >= start) & (rows < start + local.shape[0])] - start
-            keep[rows] = True
+            keep[idx] = True
             local[~keep] = 0
 
     @contextlib.contextmanager

@@ -199,6 +199,20 @@ def test_fsdp2_losses_lora_gradients_and_dcp_resume(datasets, reference, tmp_pat
     assert (step / "dcp" / ".metadata").is_file() and (step / "model.safetensors").is_file()
     manifest = json.loads((step / "manifest.json").read_text())
     assert {"dcp/.metadata", "dcp/__0_0.distcp", "dcp/__1_0.distcp"} <= set(manifest["files"])
+    # new_token_rows: the DCP holds the added rows of each embedding/head and of their AdamW
+    # moments, never the whole matrices (a paper-size checkpoint would hold 128k-row ones)
+    from torch.distributed.checkpoint import FileSystemReader
+
+    meta = FileSystemReader(str(step / "dcp")).read_metadata().state_dict_metadata
+    state = json.loads((step / "state.json").read_text())
+    rows = {n: len(r) for n, r in state["rows"].items()}
+    assert len(rows) == 4  # embed + head of 2 experts
+    cut = {k: tuple(v.size) for k, v in meta.items() if k.startswith("rows.")}
+    assert len(cut) == 3 * len(rows)  # the weight, exp_avg, exp_avg_sq of each
+    for k, size in cut.items():
+        assert size[0] in rows.values() and size[0] < 64, (k, size)
+    big = [k for k, v in meta.items() if hasattr(v, "size") and len(v.size) and v.size[0] >= 2048]
+    assert not big, big
     # the copy resumed from the DCP checkpoint of step 2 and logged the same steps
     again = tmp_path / "resumed"
     assert doc["resumed_from"].endswith("checkpoints/2")
