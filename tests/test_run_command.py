@@ -25,4 +25,16 @@ def test_sa_moe_run_on_the_embedded_default(tmp_path):
     assert data["latency"]["realtime_factor_p90"] > 0
     assert (tmp_path / "timeline.png").stat().st_size > 1000
     assert (tmp_path / "front.gif").exists()
+    # one MP4 to watch and hear: a frame per block held for the block, the user's speech as sound
+    import av
+    import numpy as np
+
+    with av.open(str(tmp_path / "episode.mp4")) as c:
+        video, audio = c.streams.video[0], c.streams.audio[0]
+        assert float(video.duration * video.time_base) == 3.0 and audio.rate == 16000
+        sound = np.concatenate([f.to_ndarray() for f in c.decode(audio=0)], axis=1)
+    user = rec.audio["user"]
+    n = min(sound.shape[1], len(user))
+    assert np.corrcoef(sound[0, :n], user[:n])[0, 1] > 0.99  # left: the user, AAC round trip
+    assert np.abs(sound[1]).max() < 1e-3  # right: the model, which has no voice here
     assert rec.env_steps == sum(b.env_steps for b in rec.blocks) > 0

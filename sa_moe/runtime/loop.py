@@ -245,12 +245,13 @@ def run_episode(
     rec.latency = LatencyReport.from_outputs(outputs).summary()
     if voice_out is not None and voice_out.backlog(0):  # the rest, right after the last block
         spoken.append(((len(rec.blocks) + 1) * block_s, voice_out.flush(0)))
+    rec.audio = {"user": audio}
     if session.speech_output is not None:
         from sa_moe.plugins.speech_out import place_chunks
 
         rate = int(getattr(session.speech_output, "sample_rate", SAMPLE_RATE))
         rec.speech_sample_rate = rate
-        rec.audio = {"user": audio, "model": place_chunks(spoken, rate)}
+        rec.audio["model"] = place_chunks(spoken, rate)
     return rec, frames_out
 
 
@@ -286,6 +287,18 @@ def write_outputs(
 
         paths.update(
             write_dialogue(out, rec.audio["user"], rec.audio["model"], rec.speech_sample_rate)
+        )
+    if frames:  # the camera with the dialogue as its sound: one file to watch and hear
+        from sa_moe.plugins.speech_out.video import write_episode_mp4
+        from sa_moe.plugins.speech_out.wav import DIALOGUE_RATE, dialogue
+
+        user = rec.audio.get("user")
+        sound = None
+        if user is not None:
+            sound = dialogue(user, rec.audio.get("model"), rec.speech_sample_rate)
+        block_s = rec.blocks[1].t - rec.blocks[0].t if len(rec.blocks) > 1 else 1.0
+        paths["mp4"] = write_episode_mp4(
+            out / "episode.mp4", frames, block_s, sound, DIALOGUE_RATE
         )
     return paths
 

@@ -33,14 +33,10 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
     return pcm.astype(np.float32) / 32767.0, rate
 
 
-def write_dialogue(
-    out_dir: str | Path, user: np.ndarray, model: np.ndarray, model_rate: int
-) -> dict[str, Path]:
-    """``speech_out.wav`` (the model's voice at its rate) and ``episode.wav`` (16 kHz stereo: the
-    user left, the model right, as long as the longer) in ``out_dir``; returns their paths."""
-    out = Path(out_dir)
-    paths = {"speech": write_wav(out / "speech_out.wav", model, model_rate)}
-    m = np.asarray(model, dtype=np.float32)
+def dialogue(user: np.ndarray, model: np.ndarray | None, model_rate: int) -> np.ndarray:
+    """16 kHz stereo ``[2, n]``: the user left, the model (resampled) right, as long as the
+    longer (no model: silence on the right)."""
+    m = np.zeros(0, np.float32) if model is None else np.asarray(model, dtype=np.float32)
     if model_rate != DIALOGUE_RATE and len(m):
         from sa_moe.plugins.speech.audio import resample
 
@@ -49,5 +45,17 @@ def write_dialogue(
     n = max(len(u), len(m))
     stereo = np.zeros((2, n), dtype=np.float32)
     stereo[0, : len(u)], stereo[1, : len(m)] = u, m
-    paths["dialogue"] = write_wav(out / "episode.wav", stereo, DIALOGUE_RATE)
+    return stereo
+
+
+def write_dialogue(
+    out_dir: str | Path, user: np.ndarray, model: np.ndarray, model_rate: int
+) -> dict[str, Path]:
+    """``speech_out.wav`` (the model's voice at its rate) and ``episode.wav`` (16 kHz stereo: the
+    user left, the model right, as long as the longer) in ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    paths = {"speech": write_wav(out / "speech_out.wav", model, model_rate)}
+    paths["dialogue"] = write_wav(
+        out / "episode.wav", dialogue(user, model, model_rate), DIALOGUE_RATE
+    )
     return paths
