@@ -297,9 +297,7 @@ def write_outputs(
         if user is not None:
             sound = dialogue(user, rec.audio.get("model"), rec.speech_sample_rate)
         block_s = rec.blocks[1].t - rec.blocks[0].t if len(rec.blocks) > 1 else 1.0
-        paths["mp4"] = write_episode_mp4(
-            out / "episode.mp4", frames, block_s, sound, DIALOGUE_RATE
-        )
+        paths["mp4"] = write_episode_mp4(out / "episode.mp4", frames, block_s, sound, DIALOGUE_RATE)
     return paths
 
 
