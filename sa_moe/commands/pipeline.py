@@ -317,8 +317,10 @@ def run_steps(steps: Sequence[Step], out: Path, console: Console, cfg: DictConfi
         task = progress.add_task("", total=len(steps))
         for step in steps:
             rec = state["steps"].get(step.name, {})
-            if rec.get("status") == "done" and step.complete():
-                rec["skipped"] = True
+            shared = step.name.startswith("data")  # a sweep's jobs share one data_dir
+            if (rec.get("status") == "done" or shared) and step.complete():
+                base = {"argv": step.argv, "output": str(step.output), "seconds": 0.0}
+                rec = {**base, **rec, "status": "done", "skipped": True}
                 state["steps"][step.name] = rec
                 progress.console.print(
                     f"{step.name}: complete in {step.output}, skipped", highlight=False
