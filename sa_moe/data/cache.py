@@ -106,6 +106,21 @@ def _differences(cached: dict[str, Any], current: dict[str, Any]) -> list[str]:
     return out
 
 
+def _read_json(path: Path, fix: str) -> dict[str, Any]:
+    """A cache's JSON file, or a ``TokenCacheError`` naming it (truncated, not JSON)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise TokenCacheError(
+            f"token cache file {path} is unreadable or truncated ({err}); {fix}"
+        ) from None
+    if not isinstance(doc, dict):
+        raise TokenCacheError(
+            f"token cache file {path} holds {type(doc).__name__}, not an object; {fix}"
+        )
+    return doc
+
+
 def _atomic_write(path: Path, write: Callable[[Any], None]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
@@ -182,7 +197,7 @@ class TokenCache:
                 f"no token cache at {root} (no {MANIFEST}); build one with "
                 "TokenCache.build(root, episodes, system)"
             )
-        manifest = json.loads(path.read_text())
+        manifest = _read_json(path, "rebuild it (TokenCache.build(..., overwrite=True))")
         if manifest.get("format") != FORMAT:
             raise TokenCacheError(
                 f"token cache {root} has format {manifest.get('format')!r}, expected {FORMAT!r}; "
@@ -277,11 +292,18 @@ class TokenCache:
                 f"{f', keys {have[0]}..{have[-1]}' if have else ''}); build it with "
                 "TokenCache.build (resumes where it stopped)"
             )
-        doc = json.loads(path.read_text())
-        data = {
-            dt: np.load(self.root / EPISODES / f"{key:08d}.{dt}.npy", mmap_mode="r")
-            for dt in doc["dtypes"]
-        }
+        fix = "delete it and run TokenCache.build again (it rebuilds the missing episodes)"
+        doc = _read_json(path, fix)
+        data = {}
+        for dt in doc.get("dtypes", []):
+            f = self.root / EPISODES / f"{key:08d}.{dt}.npy"
+            try:
+                data[dt] = np.load(f, mmap_mode="r")
+            except (OSError, ValueError, EOFError) as err:
+                raise TokenCacheError(
+                    f"token cache {self.root}: {f.name} of episode {key} is missing, truncated or "
+                    f"corrupt ({err}); {fix.replace('it', path.name, 1)}"
+                ) from None
         out: dict[str, dict[int, Frozen]] = {}
         for seg, items in doc["segments"].items():
             out[seg] = {}
@@ -289,6 +311,13 @@ class TokenCache:
                 parts: Frozen = {}
                 for part, (dt, off, shape) in entry.items():
                     size = int(np.prod(shape)) if shape else 1
+                    if off + size > data[dt].shape[0]:
+                        raise TokenCacheError(
+                            f"token cache {self.root}: {key:08d}.{dt}.npy of episode {key} holds "
+                            f"{data[dt].shape[0]} values, its index reads {seg}/{item}/{part} at "
+                            f"{off}..{off + size}: truncated; "
+                            f"{fix.replace('it', path.name, 1)}"
+                        )
                     parts[part] = np.array(data[dt][off : off + size]).reshape(shape)
                 out[seg][int(item)] = parts
         return out, doc["episode"]

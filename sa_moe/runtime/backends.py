@@ -4,6 +4,7 @@ stateful input streams re-encoded from the start). Both sit behind one protocol,
 
 from __future__ import annotations
 
+import ctypes
 from typing import Any, Protocol
 
 import torch
@@ -14,6 +15,21 @@ from sa_moe.sequence.timeline import BlockEvents
 from .decoder import rows_of
 from .errors import RuntimeSetupError
 from .state import StreamState
+
+
+def release_free_heap() -> None:
+    """Hand the C heap's free memory back to the system (glibc ``malloc_trim``; else nothing)."""
+    global _TRIM
+    if _TRIM is None:
+        try:
+            _TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):  # not glibc
+            _TRIM = False
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM: Any = None
 
 
 class Backend(Protocol):
@@ -102,13 +118,25 @@ class IncrementalBackend:
 
 
 class ReprefillBackend:
-    """Rebuild the whole context every block (batch size 1), re-encoding stateful streams."""
+    """Rebuild the whole context every block (batch size 1), re-encoding stateful streams.
+
+    What it keeps is bounded by its context: a block's content of a segment with a history
+    window is forgotten once the window has passed it (the rebuilt context drops those rows
+    anyway), the rebuilt context's logits are computed for its last row only (not
+    ``[context rows, vocabulary]`` per expert every block), and the heap the block's rebuild
+    freed goes back to the system (``malloc_trim``): every block's buffers are a little larger
+    than the last block's, so glibc could reuse none of them and the resident memory grew about
+    ten times faster than what the session holds.
+    """
 
     name = "reprefill"
     needs_history = True
 
     def __init__(self, session: Any) -> None:
         self.s = session
+        lay = session.layout
+        #: (segment name, history window) of every windowed segment
+        self.windows = [(seg.name, seg.history) for seg in lay.segments if seg.history is not None]
 
     def check_batch(self, batch: int) -> None:
         if batch != 1:
@@ -126,16 +154,30 @@ class ReprefillBackend:
         s = self.s
         state.take()  # the rebuilt context already holds every forced row
         history = state.events[0]
+        self.forget(history, state.block)
         tl = EpisodeTimeline(blocks=[*history, events[0]], prompt_ids=s.prompt)
         batch = s.builder.build(tl, upto_block=state.block, prefix_of=s.first_output)
         state.cache = s.system.model.new_cache(1)
-        out = s.system.model(
+        model = s.system.model
+        out = model(
             **batch.model_inputs(),
             cache=state.cache,
             block_ids=batch.block_ids.clamp(min=-1),
             segment_ids=batch.segment_ids,
+            return_logits=False,
         )
-        return rows_of(out, s.first_route, [batch.length - 1], "logits")
+        last = rows_of(out, s.first_route, [batch.length - 1], "hidden_states")
+        return model.experts[s.first_route].logits(last)
+
+    def forget(self, history: list[BlockEvents], block: int) -> None:
+        """Drop the content that no context from ``block`` on reads: a windowed segment's content
+        in blocks its window has passed (replaced, not edited: a snapshot may share the events)."""
+        for k in range(len(history)):
+            gone = [n for n, w in self.windows if k <= block - w and n in history[k].content]
+            if gone:
+                ev = history[k]
+                keep = {n: v for n, v in ev.content.items() if n not in gone}
+                history[k] = BlockEvents(keep, ev.flags)
 
     def end_block(self, state: StreamState) -> None:
-        return None
+        release_free_heap()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -139,7 +139,11 @@ class DuplexSession:
 
     def reset(self, batch_size: int | None = None) -> None:
         """Forget the stream: cache, every modality's streaming state, behaviour."""
-        b = batch_size or self.state.batch
+        b = self.state.batch if batch_size is None else batch_size
+        if not isinstance(b, int) or isinstance(b, bool) or b < 1:
+            raise RuntimeSetupError(
+                f"batch_size must be an int >= 1 (streams in the batch), got {batch_size!r}"
+            )
         self.backend.check_batch(b)
         cache = self.system.model.new_cache(b)
         keep = bool(getattr(self.backend, "needs_history", False))
@@ -181,8 +185,19 @@ class DuplexSession:
         """Consume one block of the user's audio and the observations; return what the model
         says and does."""
         clock, st = StageClock(), self.state
+        if not isinstance(inputs, BlockInput):
+            raise StreamError(
+                f"block {st.block}: step takes a BlockInput(audio, obs), got "
+                f"{type(inputs).__name__}; wrap it: session.step(BlockInput(audio, obs))"
+            )
+        if not isinstance(inputs.obs, Mapping):
+            raise StreamError(
+                f"block {st.block}: BlockInput.obs must be a mapping of observation key -> "
+                f"array, got {type(inputs.obs).__name__}; give {{}} when the layout reads none"
+            )
         audio = self._audio(inputs.audio)
         raws = {seg.name: self._raw(seg, src, inputs, audio) for seg, _, src in self.inputs}
+        self._check_frame_shapes(inputs)
         with clock("encode"):
             content = {seg.name: mod.encode(seg, raws[seg.name], block=st.block)
                        for seg, mod, _ in self.inputs}  # fmt: skip
@@ -202,8 +217,35 @@ class DuplexSession:
         st.block += 1
         return out
 
+    def _check_frame_shapes(self, inputs: BlockInput) -> None:
+        """A camera's frames keep the size of the stream's first block: a frame of another size
+        would be tokenized into another number of rows, silently."""
+        st, seen = self.state, self.state.frame_shapes
+        now = {}
+        for seg, _, src in self.inputs:
+            if src.key == AUDIO or src.series:
+                continue
+            shape = tuple(np.shape(inputs.obs[src.key]))
+            if src.key in seen and seen[src.key] != shape:
+                raise StreamError(
+                    f"block {st.block}: observation {src.key!r} (segment {seg.name!r}) has shape "
+                    f"{shape}, the stream started with {seen[src.key]}; keep one camera size "
+                    "per stream (resize the frames, or start a new stream with reset())"
+                )
+            now[src.key] = shape
+        for k, v in now.items():
+            seen.setdefault(k, v)
+
     def _audio(self, audio: Any) -> torch.Tensor:
-        a = torch.as_tensor(np.asarray(audio), dtype=torch.float32)
+        x = audio if isinstance(audio, torch.Tensor) else np.asarray(audio)
+        kind = x.dtype.kind if isinstance(x, np.ndarray) else "c" if x.is_complex() else "f"
+        if kind not in "fiu":
+            raise StreamError(
+                f"block {self.state.block}: audio is {type(audio).__name__} of dtype {x.dtype}; "
+                "give float32 samples [samples] (or [B, samples]) in [-1, 1] at 16 kHz, "
+                "np.zeros(n, np.float32) for a silent block"
+            )
+        a = torch.as_tensor(x, dtype=torch.float32)
         a = a[None] if a.ndim == 1 else a
         if a.ndim != 2 or a.shape[0] != self.state.batch:
             raise StreamError(

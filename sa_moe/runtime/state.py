@@ -28,7 +28,8 @@ class StreamState:
     block: the next block's index; cache: the unified KV cache; forced: per item, rows to feed
     first; events: per item, what each block held (inputs and outputs; the re-prefill backend
     rebuilds its context from them); raws: per block, the raw input streams (re-encoding);
-    behaviour: per item barge-in state; generator: the sampling RNG.
+    behaviour: per item barge-in state; generator: the sampling RNG; frame_shapes: the shape
+    of each camera's frames in the first block.
     """
 
     batch: int
@@ -39,6 +40,8 @@ class StreamState:
     events: list[list[BlockEvents]] = field(default_factory=list)
     raws: list[dict[str, Any]] = field(default_factory=list)
     behaviour: list[BargeIn] = field(default_factory=list)
+    #: observation key -> the frame shape the stream started with (frames keep one size)
+    frame_shapes: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
     @classmethod
     def fresh(cls, batch: int, cache: Any, seed: int, keep_events: bool) -> StreamState:
@@ -67,4 +70,5 @@ class StreamState:
         other.events = [list(e) for e in self.events]
         other.raws = list(self.raws)
         other.behaviour = [copy.copy(b) for b in self.behaviour]
+        other.frame_shapes = dict(self.frame_shapes)
         return other

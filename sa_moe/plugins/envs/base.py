@@ -93,7 +93,13 @@ def check_env(env: Any) -> Env:
 
 def validate_action(action: Any, dim: int, *, env: str) -> np.ndarray:
     """Return ``action`` as a float64 array [dim], or raise EnvError naming what is wrong."""
-    a = np.asarray(action, dtype=np.float64)
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise EnvError(
+            f"{env}: action {action!r} is not {dim} numbers ({err}); pass a float array of "
+            f"shape ({dim},) per step"
+        ) from None
     if a.shape != (dim,):
         raise EnvError(
             f"{env}: action must have shape ({dim},) (dx, dy, dz, droll, dpitch, dyaw, gripper), "

@@ -44,6 +44,17 @@ INSTALL_HINT = (
 )
 
 
+def gl_context_of(env: Any) -> Any | None:
+    """The GL context of the offscreen renderer behind a LIBERO env (``env.sim`` or
+    ``env.env.sim``: robosuite's ``MjSim._render_context_offscreen.gl_ctx``), or None before
+    the first reset created one."""
+    sim = getattr(env, "sim", None)
+    if sim is None:
+        sim = getattr(getattr(env, "env", None), "sim", None)
+    ctx = getattr(sim, "_render_context_offscreen", None)
+    return getattr(ctx, "gl_ctx", None)
+
+
 def libero_available() -> bool:
     """True when ``libero.libero`` imports."""
     try:
@@ -77,6 +88,11 @@ class LiberoEnv:
     ) -> None:
         if suite not in SUITE_NAMES:
             raise EnvError(f"libero: unknown suite {suite!r}; available: {', '.join(SUITE_NAMES)}")
+        if not isinstance(image_size, int) or isinstance(image_size, bool) or image_size < 8:
+            raise EnvError(
+                f"libero: image_size must be an int >= 8 (LIBERO always renders both cameras; "
+                f"there is no state-only mode), got {image_size!r}; e.g. image_size=128"
+            )
         ensure_headless_gl()
         try:
             from libero.libero import benchmark, get_libero_path
@@ -119,6 +135,18 @@ class LiberoEnv:
         """LIBERO has one instruction per task."""
         return (self.instruction,)
 
+    def _live(self, what: str) -> Any:
+        """LIBERO's env, with this env's own GL context made current: robosuite renders into
+        whichever context is current, so another renderer created, used or closed in this
+        process since (a second LiberoEnv, a tabletop env) would otherwise get its frames."""
+        env = getattr(self, "_env", None)
+        if env is None:
+            raise EnvError(f"libero: {what} after close(); create a new LiberoEnv")
+        gl = gl_context_of(env)
+        if gl is not None:
+            gl.make_current()
+        return env
+
     def _obs(self, raw: dict[str, Any]) -> dict[str, np.ndarray]:
         obs = dict(raw)
         if self.flip:
@@ -131,20 +159,22 @@ class LiberoEnv:
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Load fixed initial state ``seed % 50`` and run the no-op steps; returns (obs, info)."""
+        self._live("reset()").reset()
         self.seed = 0 if seed is None else int(seed)
-        self._env.reset()
-        raw = self._env.set_init_state(self.init_states[self.seed % len(self.init_states)])
+        state = self.init_states[self.seed % len(self.init_states)]
+        raw = self._live("reset()").set_init_state(state)  # a hard reset made a new context
         for _ in range(self.noop_steps):
-            raw, _, _, _ = self._env.step(NOOP.tolist())
+            raw, _, _, _ = self._live("reset()").step(NOOP.tolist())
         self.steps = 0
         return self._obs(raw), {"success": False, "steps": 0}
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """One LIBERO step (7-D delta action); success is LIBERO's ``done``."""
+        env = self._live("step()")
         if self.seed is None:
             raise EnvError("libero: call reset(seed=...) before step()")
         a = validate_action(action, 7, env="libero")
-        raw, reward, done, info = self._env.step(a.tolist())
+        raw, reward, done, info = env.step(a.tolist())
         self.steps += 1
         success = bool(done)
         truncated = self.steps >= self.max_steps and not success

@@ -124,7 +124,17 @@ def read_wav(path: str | Path, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
     """
     import soundfile as sf
 
-    data, rate = sf.read(str(path), dtype="float32", always_2d=True)
+    if not Path(path).is_file():
+        raise AudioError(
+            f"{path} does not exist (or is not a file); give the path of a WAV/FLAC file"
+        )
+    try:
+        data, rate = sf.read(str(path), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError) as err:
+        raise AudioError(
+            f"{path} is not a readable audio file ({err}); give a WAV/FLAC recording, or "
+            "convert it first (e.g. ffmpeg -i IN -ac 1 -ar 16000 OUT.wav)"
+        ) from None
     if data.shape[1] != 1:
         raise AudioError(
             f"{path} has {data.shape[1]} channels; expected mono. Mix it down, e.g. "

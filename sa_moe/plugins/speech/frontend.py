@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -271,6 +272,23 @@ class SpeechFrontEnd(nn.Module):
             `n_blocks = ceil(samples / block_samples)`: the last partial block is padded with
             silence, as a live stream delivers it.
         """
+        if isinstance(audio, str | Path):
+            raise AudioError(
+                f"audio is the path {str(audio)!r}, not a waveform; read it first with "
+                "sa_moe.plugins.speech.audio.read_wav(path)"
+            )
+        if not isinstance(audio, torch.Tensor):
+            audio = np.asarray(audio)
+        kind = (
+            ("c" if audio.is_complex() else "f" if audio.is_floating_point() else "i")
+            if isinstance(audio, torch.Tensor)
+            else audio.dtype.kind
+        )
+        if kind not in "fiu":
+            raise AudioError(
+                f"audio has dtype {audio.dtype}; pass a real float waveform [samples] or "
+                "[B, samples] in [-1, 1] (read a file with sa_moe.plugins.speech.audio.read_wav)"
+            )
         x = torch.as_tensor(
             np.asarray(audio) if isinstance(audio, np.ndarray) else audio, dtype=torch.float32
         )

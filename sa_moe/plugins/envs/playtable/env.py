@@ -80,7 +80,13 @@ class PlayTableEnv(CalvinConventions):
         elif image_size is None:
             sizes = dict(DEFAULT_SIZES)
         else:
-            sizes = dict.fromkeys(CAMERAS, int(image_size))
+            sizes = dict.fromkeys(CAMERAS, image_size)
+        wrong = {c: v for c, v in sizes.items() if not isinstance(v, int) or isinstance(v, bool)}
+        if wrong:
+            raise EnvError(
+                f"{ENV}: image_size must be an int or {{camera: int}} (pixels), got {image_size!r}; "
+                "e.g. image_size=128 or image_size={'rgb_static': 200}"
+            )
         if any(v < 8 for v in sizes.values()):
             raise EnvError(f"{ENV}: image_size must be >= 8 pixels, got {sizes}")
         if max_steps < 1:
@@ -124,6 +130,7 @@ class PlayTableEnv(CalvinConventions):
     ) -> tuple[dict, dict]:
         """Start an episode. options: ``{"task": name}`` to switch task, ``{"state": symbolic}`` to
         start from a given CALVIN symbolic state (else one where the task is feasible is drawn)."""
+        self._check_open()
         options = dict(options or {})
         if "task" in options:
             if options["task"] not in TASKS:
@@ -158,6 +165,7 @@ class PlayTableEnv(CalvinConventions):
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         """Apply one 30 Hz relative action [7]; returns (obs, reward, terminated, truncated, info)."""
+        self._check_open()
         if self._start is None:
             raise EnvError(f"{ENV}: step() before reset(); call env.reset(seed=...) first")
         a = np.clip(validate_action(action, 7, env=ENV), -1.0, 1.0)
@@ -687,6 +695,10 @@ class PlayTableEnv(CalvinConventions):
         from .defective import defective_instructions
 
         return defective_instructions(np.random.default_rng(rng), self, per_kind)
+
+    def _check_open(self) -> None:
+        if self._client is None or self._client < 0:
+            raise EnvError(f"{ENV}: env is closed; create a new PlayTableEnv")
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
