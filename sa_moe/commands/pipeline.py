@@ -173,7 +173,8 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
         )
     mix = "{" + ", ".join(f"{k}: {float(v)}" for k, v in tasks.items()) + "}"
     episodes, val_episodes = int(p.episodes), int(p.val_episodes)
-    data_env = [o for o in fwd if _key(o) in ("env", "data.image_size", "data.workers", "seed")]
+    data_keys = ("env", "data.image_size", "data.workers", "data.params", "seed")
+    data_env = [o for o in fwd if _key(o) in data_keys]
     has_voice = cfg.get("speech_output") is not None
     steps: list[Step] = []
     for name in names:
