@@ -39,7 +39,7 @@ def test_the_plan_chains_the_stages_with_the_size_recipes(tmp_path) -> None:
     assert f"out={tmp_path / 'data' / 'train'}" in data and "split=train" in data
     s1, s2, s3 = steps["stage1"].argv, steps["stage2"].argv, steps["stage3"].argv
     assert "train=tiny_stage1" in s1 and "train.expert=speech" in s1
-    assert "train=tiny" in s2 and f"train.init={tmp_path / 'stage1'}" in s2
+    assert "train=tiny" in s2 and f"train.init={tmp_path / 'stage1_speech'}" in s2
     assert "train.tasks=null" in s2
     assert "train=tiny_stage3" in s3 and "speech_output=embedded" in s3
     assert f"train.init={tmp_path / 'stage2'}" in s3

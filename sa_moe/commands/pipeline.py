@@ -13,8 +13,9 @@ in ``out/<step>`` and its log in ``out/logs/<step>.log``:
 =========  ==================================================================================
 data       ``sa-moe data generate`` of ``pipeline.tasks`` (train and validation splits) into
            ``pipeline.data_dir`` (default ``out/data``): shared by a sweep's jobs
-stage1     ``sa-moe train train=<size>_stage1 train.expert=speech``: the speech expert alone
-stage2     ``sa-moe train train=<stage 2 recipe> train.init=out/stage1 train.tasks=null``: the
+stage1     ``sa-moe train train=<size>_stage1 train.expert=speech`` into ``out/stage1_speech``: the
+           speech expert alone (speech_alone)
+stage2     ``sa-moe train train=<stage 2 recipe> train.init=out/stage1_speech train.tasks=null``: the
            joined SA-MoE on the whole mixture
 stage3     ``sa-moe train train=<size>_stage3 speech_output=embedded train.init=out/stage2``
 export     ``sa-moe export out/stage3 out=out/export``: the whole ``train.init`` chain merged
@@ -55,6 +56,9 @@ RECIPES = {
     "small": {"stage1": "small_stage1", "stage2": "small_stage2", "stage3": "small_stage3"},
     "paper": {"stage1": "stage1", "stage2": "stage2", "stage3": "stage3"},
 }
+#: each training step's directory in ``out`` (CONVENTIONS: stage 1 trains the speech expert alone;
+#: ``stage1_action`` is not a default step: see ``docs/training.md``)
+DIRS = {"stage1": "stage1_speech", "stage2": "stage2", "stage3": "stage3"}
 #: override keys the pipeline sets per step (the user's are not forwarded)
 OWN_KEYS = (
     "out",
@@ -204,7 +208,7 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
                     )
                 )
         elif name in ("stage1", "stage2", "stage3"):
-            run = out / name
+            run = out / DIRS[name]
             args = [
                 "train",
                 *fwd,
@@ -216,8 +220,8 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
                 *_max_steps(cfg, name),
             ]
             before = {"stage2": "stage1", "stage3": "stage2"}.get(name)
-            if before in names or (before and _training_complete(out / before)):
-                args.append(f"train.init={out / before}")
+            if before in names or (before and _training_complete(out / DIRS[before])):
+                args.append(f"train.init={out / DIRS[before]}")
             if name == "stage1":
                 args.append("train.expert=speech")
             elif name == "stage2":
@@ -232,7 +236,7 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
             steps.append(
                 Step(
                     "export",
-                    ["export", str(out / last), f"out={exp}"],
+                    ["export", str(out / DIRS[last]), f"out={exp}"],
                     exp,
                     lambda exp=exp: (exp / "export.json").is_file(),
                     {"from": last},
