@@ -20,6 +20,10 @@
   log-mel vectors of espeak-ng renders of the training answers by the model's voice
   (``sa_moe.plugins.speech_out.units.build_default_units``); evaluated on validation answers.
 
+- ``sa_moe/assets/checkpoints/ellsa-tiny/`` (``--what checkpoint``, not part of ``all``: it trains):
+  the shipped trained default, the export of ``sa-moe pipeline`` with
+  ``sa_moe.assets.trained.SHIPPED_RUN``, with its test-split metrics.
+
 Each folder gets a ``README.md`` with the command and the measured numbers.
 """
 
@@ -320,7 +324,18 @@ control held for 2 steps: 10 Hz actions, as in benchmarks/codec_speed.py). Held 
 def main(argv: list[str] | None = None) -> None:
     """CLI: regenerate the shipped default tokenizers and the QA table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--what", choices=("qa", "text", "vqvae", "fast", "units", "all"), default="all")
+    p.add_argument(
+        "--what",
+        choices=("qa", "text", "vqvae", "fast", "units", "all", "checkpoint"),
+        default="all",
+        help="all: the tokenizers and the QA table; checkpoint (not in all: it trains, about an "
+        "hour on 2 cores): the shipped trained default, sa_moe/assets/trained.py",
+    )
+    p.add_argument(
+        "--work",
+        default="runs/regenerate/ellsa-tiny",
+        help="--what checkpoint: the pipeline's run directory (resumable)",
+    )
     p.add_argument(
         "--out",
         default=None,
@@ -350,6 +365,10 @@ def main(argv: list[str] | None = None) -> None:
 
         r = build_default_units(root / UNITS_ASSET)
         print(json.dumps({"units": asdict(r)}, indent=2))
+    if a.what == "checkpoint":
+        from sa_moe.assets.trained import build_shipped
+
+        print(f"wrote {build_shipped(root, Path(a.work))}")
 
 
 if __name__ == "__main__":
