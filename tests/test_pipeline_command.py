@@ -61,6 +61,15 @@ def test_the_plan_chains_the_stages_with_the_size_recipes(tmp_path) -> None:
     steps = {s.name: s.argv for s in plan(cfg, tmp_path / "b", [])}
     assert list(steps) == ["stage2", "stage3"]
     assert not any(a.startswith("train.init=") for a in steps["stage2"])
+    # an ablation sweep's pipeline: stage 2 and its evaluation on a shared dataset
+    cfg = compose(
+        ["experiment=dense", "size=tiny", "pipeline.steps=[stage2,eval]", "pipeline.data_dir=/d"]
+    )
+    steps = {s.name: s.argv for s in plan(cfg, tmp_path / "c", [])}
+    assert "train.data=[/d/train]" in steps["stage2"]
+    assert f"checkpoint={tmp_path / 'c' / 'stage2'}" in steps["eval"]
+    with pytest.raises(PipelineError, match="eval needs a model"):
+        plan(compose(["experiment=ellsa", "pipeline.steps=[data,eval]"]), tmp_path, [])
 
 
 def test_bad_pipeline_settings_are_named_before_anything_runs(tmp_path) -> None:

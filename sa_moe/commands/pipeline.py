@@ -244,7 +244,16 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
             )
         elif name == "eval":
             ev = out / "eval"
-            ckpt = out / "export" if "export" in names else out / "stage3"
+            trained = [n for n in ("stage3", "stage2", "stage1") if n in names]
+            if "export" in names:
+                ckpt = out / "export"
+            elif trained:  # the last stage this pipeline trains
+                ckpt = out / DIRS[trained[0]]
+            else:
+                raise PipelineError(
+                    f"pipeline.steps={names}: eval needs a model to evaluate; add the stages (or "
+                    "export) that make it, or run sa-moe eval checkpoint=DIR yourself"
+                )
             args = [
                 "eval",
                 *fwd,
