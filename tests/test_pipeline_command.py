@@ -52,6 +52,7 @@ def test_the_plan_chains_the_stages_with_the_size_recipes(tmp_path) -> None:
     ]
     ev = steps["eval"].argv
     assert f"checkpoint={tmp_path / 'export'}" in ev and "episodes=10" in ev
+    assert f"eval.asr_judge={tmp_path / 'stage1_speech'}" in ev
     small = {
         s.name: s.argv for s in plan(compose(["experiment=ellsa", "size=small"]), tmp_path, [])
     }
@@ -147,6 +148,6 @@ def test_the_tiny_pipeline_end_to_end(tmp_path) -> None:
     doc = json.loads((out / "export" / "export.json").read_text())
     assert "speech_output" in json.dumps(doc)
     metrics = json.loads((out / "eval" / "metrics.json").read_text())
-    assert metrics["settings"]["checkpoint"]
+    assert metrics["checkpoint"] and metrics["asr_judge"]["path"].endswith("stage1_speech")
     again = pipeline_command(_cfg(*extra), QUIET, ["experiment=ellsa", "size=tiny"])
     assert all(s.get("skipped") for s in again["steps"].values())

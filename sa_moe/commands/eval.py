@@ -6,6 +6,8 @@
     sa-moe eval experiment=ellsa eval.policy=scripted out=runs/eval/scripted   (the upper bound)
     sa-moe eval experiment=ellsa eval.policy=noop|random                       (the floors)
     sa-moe eval experiment=ellsa eval.export=[fdb]    (also out/fdb/: Full-Duplex-Bench samples)
+    sa-moe eval experiment=ellsa checkpoint=runs/stage3 eval.asr_judge=runs/stage1_speech
+        (a speaking model: its voice transcribed by the ASR of that checkpoint; speech_out/*)
 
 This is the one place that reads ``cfg.eval``; every setting is checked before anything is built.
 ``checkpoint=auto|none|DIR`` is the top-level key (``sa_moe.checkpoints``); ``tasks``,
@@ -117,10 +119,11 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
     ev = cfg.eval
     if not cfg.get("name"):
         raise EvalError("sa-moe eval needs an experiment: pass experiment=<name>")
-    if ev.get("asr_judge") is not None:
+    asr_judge = ev.get("asr_judge")
+    if asr_judge is not None and not isinstance(asr_judge, str):
         raise EvalError(
-            f"eval.asr_judge={ev.asr_judge!r}: speech-to-speech scoring needs the speech "
-            "synthesizer, which the experiments do not have yet; leave eval.asr_judge=null"
+            f"eval.asr_judge={asr_judge!r} is not a path; give the directory of an ASR checkpoint "
+            "(eval.asr_judge=runs/stage1_speech) or null"
         )
     env = str(cfg.env._plugin_) if cfg.get("env") is not None else None
     raw = _get(cfg, "tasks")
@@ -162,8 +165,9 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
         block_seconds=float(cfg.layout.block_seconds),
         judge=str(ev.judge),
         params={str(k): dict(v or {}) for k, v in params.items()},
+        asr_judge=asr_judge,
     )
-    check_plan(plan)
+    check_plan(plan)  # a bad eval.asr_judge is refused here, before anything is built
     return plan
 
 
@@ -188,6 +192,20 @@ def eval_command(cfg: DictConfig, console: Console | None = None) -> Any:
         plan = replace(
             plan, settings=replace(plan.settings, checkpoint=label), checkpoint_path=path
         )
+        voice = cfg.get("speech_output") or (ref.config.get("speech_output") if ref else None)
+        if voice and plan.asr_judge is None:
+            console.print(
+                f"notice: the model speaks ({voice.get('_plugin_')}) but eval.asr_judge=null: its "
+                "voice is kept (out/audio/) and its MCD measured, but no WER or speech-to-speech "
+                "QA; pass eval.asr_judge=DIR (an ASR checkpoint, e.g. a speech_alone stage-1 out)",
+                highlight=False,
+            )
+        elif not voice and plan.asr_judge is not None:
+            console.print(
+                f"notice: eval.asr_judge={plan.asr_judge} but the model has no speech_output: "
+                "nothing to transcribe (speech_output=embedded, or a stage-3 checkpoint, speaks)",
+                highlight=False,
+            )
     if plan.split == "train":
         console.print(
             "notice: evaluating on the training split (seen seeds, speakers and questions)"

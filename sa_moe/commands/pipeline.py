@@ -19,7 +19,8 @@ stage2     ``sa-moe train train=<stage 2 recipe> train.init=out/stage1_speech tr
            joined SA-MoE on the whole mixture
 stage3     ``sa-moe train train=<size>_stage3 speech_output=embedded train.init=out/stage2``
 export     ``sa-moe export out/stage3 out=out/export``: the whole ``train.init`` chain merged
-eval       ``sa-moe eval checkpoint=out/export split=test``: the paper's metrics (``out/eval``)
+eval       ``sa-moe eval checkpoint=out/export split=test eval.asr_judge=out/stage1_speech``:
+           the paper's metrics (``out/eval``); stage 1's ASR transcribes the model's voice
 =========  ==================================================================================
 
 A step whose output is complete (recorded in ``out/pipeline.json`` and still there) is skipped;
@@ -262,6 +263,9 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
                 "eval.progress=false",
                 f"episodes={int(p.eval_episodes)}",
             ]
+            if "stage1" in names and not any(_key(o) == "eval.asr_judge" for o in fwd):
+                # the speech expert trained alone for ASR transcribes the model's voice
+                args.append(f"eval.asr_judge={out / DIRS['stage1']}")
             if p.get("eval_tasks"):
                 args.append(f"eval.tasks=[{','.join(str(t) for t in p.eval_tasks)}]")
             steps.append(Step("eval", args, ev, lambda ev=ev: (ev / "metrics.json").is_file()))

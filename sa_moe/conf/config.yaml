@@ -122,7 +122,7 @@ eval:
   seed_offset: 0           # episode i has seed split_start + seed_offset + i
   policy: model            # model | scripted (upper bound) | random | noop (floors)
   judge: containment       # QA/VQA scorer: containment | package.module:function(answer, accepted)
-  asr_judge: null          # the ASR that transcribes speech output (speech-to-speech: not yet)
+  asr_judge: null          # DIR: the ASR checkpoint that transcribes the model's voice (speech_out/*); null: none
   params: null             # task -> parameters: eval.params={context_vqa: {suites: [long]}}
   workers: auto            # episode processes (auto: one per core)
   resume: true             # continue an evaluation of the same plan in `out`

@@ -9,6 +9,10 @@ a crashed episode is recorded with its error (a failure) and the run goes on; a 
 costs only the episode it was playing. Rerunning the same command continues a killed evaluation
 (``eval.resume``): the records already written are kept. Then ``out/metrics.json``
 (``sa-moe.metrics/1``), ``out/report.md`` and the plots are written from every record.
+
+When the session speaks, the worker also keeps the model's voice (``out/audio/<task>-<i>.wav``)
+and measures it into the record (``sa_moe.eval.speech_out``), transcribing it with the ASR judge
+of ``asr_judge`` (built once per process) when one is given.
 """
 
 from __future__ import annotations
@@ -46,7 +50,9 @@ class EvalPlan:
     """What an evaluation plays: ``tasks`` on ``env`` (the simulator of the tasks that act),
     ``episodes`` per task of ``split`` from ``seed_offset``, with ``settings.policy``; ``params``:
     task -> its parameters; ``block_seconds``: the experiment layout's; ``judge``: the QA scorer;
-    ``checkpoint_path``: the trained weights the model policy loads (None: untrained)."""
+    ``checkpoint_path``: the trained weights the model policy loads (None: untrained);
+    ``asr_judge``: the checkpoint of the ASR that transcribes the model's voice (None: the
+    speech-to-speech metrics are not measured; ``sa_moe.eval.speech_out``)."""
 
     experiment: str
     tasks: list[str]
@@ -59,6 +65,7 @@ class EvalPlan:
     judge: str = "containment"
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     checkpoint_path: str | None = None
+    asr_judge: str | None = None
 
     def jobs(self) -> list[tuple[str, int, int]]:
         """(task, episode index, seed) of every episode the plan plays (the scripted
@@ -132,10 +139,14 @@ def check_plan(plan: EvalPlan) -> None:
         raise EvalError(f"eval.max_seconds={plan.settings.max_seconds} must be > 0 (or null)")
     if not plan.block_seconds > 0:
         raise EvalError(f"the layout's block_seconds is {plan.block_seconds}; it must be > 0")
+    if plan.asr_judge is not None:
+        from .speech_out import check_judge
+
+        check_judge(plan.asr_judge)  # as data: a bad judge is refused before any episode
 
 
 # ---------------------------------------------------------------------------------- workers
-_WORKER: dict[str, Any] = {"cfg": None, "system": None, "tasks": {}}
+_WORKER: dict[str, Any] = {"cfg": None, "system": None, "tasks": {}, "judges": {}}
 SYSTEM_PARTS = ("model", "tokenizers", "encoders", "modalities", "layout", "voice")
 
 
@@ -164,6 +175,30 @@ def _system(checkpoint: str | None) -> Any:
         system.model.eval()
         _WORKER["system"] = system
     return _WORKER["system"]
+
+
+def _judge(path: str) -> Any:
+    """The ASR judge of ``eval.asr_judge=path``, built once per process."""
+    if path not in _WORKER["judges"]:
+        from .speech_out import AsrJudge
+
+        _WORKER["judges"][path] = AsrJudge(path)
+    return _WORKER["judges"][path]
+
+
+def _keep_voice(rec: EvalEpisode, plan: EvalPlan, out: Path) -> None:
+    """Write and measure the voice the episode kept; a failure is noted in the record (the
+    episode itself played)."""
+    from .speech_out import keep_voice
+
+    wave, rate = rec.audio
+    try:
+        judge = _judge(plan.asr_judge) if plan.asr_judge is not None else None
+        keep_voice(rec, wave, rate, out, judge)
+    except Exception as exc:  # noqa: BLE001 - recorded, the episode's other metrics stand
+        tb = "".join(traceback.format_exception(exc)[-4:])
+        rec.speech_out = {**(rec.speech_out or {}), "error": f"{type(exc).__name__}: {exc}\n{tb}"}
+    rec.audio = None
 
 
 def _task(name: str, env: str | None, params: Mapping[str, Any]) -> Any:
@@ -196,6 +231,8 @@ def run_job(
                    block_seconds=plan.block_seconds)  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - a crashed episode is a recorded failure
         rec = crashed_record(plan, name, index, seed, exc, sc)
+    if rec.audio is not None:
+        _keep_voice(rec, plan, Path(out))
     rec.wall_s = time.perf_counter() - t0
     write_json_atomic(episode_path(Path(out), name, index), rec.to_json())
     return {"task": name, "index": index, "error": rec.error, "wall_s": rec.wall_s}
@@ -249,8 +286,9 @@ def prepare_out(out: Path, plan: EvalPlan, *, resume: bool) -> list[tuple[str, i
     doc = plan.to_json()
     if run_file.is_file():
         old = json.loads(run_file.read_text()).get("plan", {})
-        if _comparable(old) != _comparable(doc):
-            diff = sorted(k for k in doc if _comparable(old.get(k)) != _comparable(doc[k]))
+        # a key an older run.json lacks compares as null (asr_judge came later)
+        diff = sorted(k for k in {*doc, *old} if _comparable(old.get(k)) != _comparable(doc.get(k)))
+        if diff:
             raise EvalError(
                 f"out={out} holds an evaluation with other settings ({', '.join(diff)} differ: "
                 f"{ {k: old.get(k) for k in diff} }); use another out=DIR or delete it"
@@ -379,28 +417,53 @@ def finish(out: Path, plan: EvalPlan, *, plots: bool = True) -> EvalResult:
             raise EvalError(f"{path} is missing; run the same sa-moe eval again to play it")
         episodes.append(read_episode(path))
     metrics = compute_metrics(
-        episodes, plan.tasks, policy=plan.settings.policy, judge=resolve_judge(plan.judge)
+        episodes,
+        plan.tasks,
+        policy=plan.settings.policy,
+        judge=resolve_judge(plan.judge),
+        asr_judge=plan.asr_judge,
     )
     doc = metrics_document(plan, episodes, metrics)
     paths = {"metrics": out / "metrics.json"}
     write_json_atomic(paths["metrics"], doc)
     na = [n for n, m in metrics.items() if not m.applies]
-    paths.update(write_report(out, plan, episodes, doc["metrics"], na=na, plots=plots))
+    paths.update(
+        write_report(
+            out, plan, episodes, doc["metrics"], na=na, plots=plots, judge=doc["asr_judge"]
+        )
+    )
     return EvalResult(out, episodes, doc["metrics"], paths)
 
 
 def metrics_document(
     plan: EvalPlan, episodes: Sequence[EvalEpisode], metrics: Mapping[str, Any]
 ) -> dict[str, Any]:
-    """The ``sa-moe.metrics/1`` document (CONVENTIONS "Files")."""
+    """The ``sa-moe.metrics/1`` document (CONVENTIONS "Files"); ``asr_judge``: which ASR
+    transcribed the model's voice (null: none)."""
     return {
         "format": METRICS_FORMAT,
         "experiment": plan.experiment,
         "checkpoint": plan.settings.checkpoint if plan.settings.policy == "model" else None,
         "split": plan.split,
         "seeds": sorted({int(e.seed) for e in episodes}),
+        "asr_judge": judge_document(plan.asr_judge),
         "metrics": {name: m.to_json() for name, m in metrics.items()},
     }
+
+
+def judge_document(path: str | None) -> dict[str, Any] | None:
+    """``{"path", "label", "experiment", "step"}`` of the ASR judge at ``path`` (None: none; only
+    the path when the checkpoint is no longer there)."""
+    if path is None:
+        return None
+    from sa_moe.errors import SaMoeError
+
+    from .speech_out import judge_info
+
+    try:
+        return judge_info(path).to_json()
+    except SaMoeError:
+        return {"path": str(path), "label": None, "experiment": None, "step": None}
 
 
 def _bar(progress: bool, total: int, completed: int) -> Any:

@@ -16,7 +16,10 @@ How a scenario is played:
   ``chain_gap`` s in; the chain stops at its first failure;
 - ``Meter`` wraps the env: it measures end-effector travel per block, latches success, holds back
   the env's own ends (the loop ends by the rules above) and reads a context question's answer
-  from the scene when the question ends (and at the end of that block: either is accepted).
+  from the scene when the question ends (and at the end of that block: either is accepted);
+- when the session speaks, the model's voice (``run_episode``'s model track; a chain's subtasks
+  placed at their offsets) is kept in ``EvalEpisode.audio`` for the worker to write and measure
+  (``sa_moe.eval.speech_out``).
 """
 
 from __future__ import annotations
@@ -413,6 +416,8 @@ def _play_one(
         rec.frames = frame_strip(frames, [b.t for b in rec.blocks])
     rec.env_task = str(env.task_name) or None
     rec.ended_by, rec.env_steps, rec.latency = run.ended_by, int(run.env_steps), run.latency
+    if "model" in run.audio:  # the session speaks: its voice is kept (sa_moe.eval.speech_out)
+        rec.audio = (np.asarray(run.audio["model"], np.float32), int(run.speech_sample_rate))
     if sc.env is not None and sc.act != "none":
         rec.success = meter.success_step is not None
     if question is not None:
@@ -430,7 +435,7 @@ def _play_chain(
         steps.append(
             (c["task"], task.line(c["instruction"], sc.chain_gap, sc.speaker, "instruction"))
         )
-    offset, done, speech, blocks, latency = 0.0, 0, [], [], []
+    offset, done, speech, blocks, latency, voice = 0.0, 0, [], [], [], []
     for j, (name, line) in enumerate(steps):
         meter.keep_state = j > 0
         limit = int(env.max_steps)
@@ -451,12 +456,19 @@ def _play_chain(
         )
         blocks += _blocks(run, meter, offset, settings.policy == "model")
         latency.append(run.latency)
+        if "model" in run.audio:
+            voice.append((offset, np.asarray(run.audio["model"], np.float32)))
+            rate = int(run.speech_sample_rate)
         rec.env_steps += int(run.env_steps)
         offset += len(run.blocks) * B
         if meter.success_step is None:
             break
         done += 1
     rec.speech, rec.blocks = speech, blocks
+    if voice:  # one track over the chain, each subtask's voice at its offset
+        from sa_moe.plugins.speech_out import place_chunks
+
+        rec.audio = (place_chunks(voice, rate), rate)
     rec.chain_completed = done
     rec.success = done == len(steps)
     rec.ended_by = f"chain: {done} of {len(steps)} subtasks"

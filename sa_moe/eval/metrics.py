@@ -26,6 +26,9 @@ start ``t`` and it covers ``[t, t + block_seconds)``; so the same timings give t
 - **speaking-while-acting**: success, QA accuracy and both together (``joint``);
 - **controls**: ``duplex/silence_control`` (no question asked: nothing said) and
   ``duplex/false_refusal`` (a refusal said to a valid instruction), on ``speech_manipulation``;
+- **speech output** (``speech_out/*``, when the model spoke; ``sa_moe.eval.speech_out``):
+  speech-to-speech QA, the WER of the model's voice, of the espeak cascade and of espeak's own
+  audio as transcribed by the ASR judge, and the MCD against espeak renders of the same words;
 - **cost**: per-stage and total per-block latency p50/p90, real-time factor p50/p90, and the
   share of blocks whose compute took longer than the block.
 
@@ -575,9 +578,13 @@ def compute_metrics(
     *,
     policy: str = "model",
     judge: Judge = containment,
+    asr_judge: str | None = None,
 ) -> dict[str, Metric]:
     """Every metric that ``tasks`` (default: the episodes' tasks) feed, in table order; those the
-    policy cannot be scored on are n/a (``Metric.applies`` False)."""
+    policy cannot be scored on are n/a (``Metric.applies`` False). ``asr_judge``: the ASR judge
+    the evaluation ran with (the speech-output transcripts are then in the records)."""
+    from .speech_out import speech_out_metrics
+
     tasks = list(dict.fromkeys(tasks if tasks is not None else [e.task for e in episodes]))
     out: dict[str, Metric] = {}
     for fam in FAMILIES:
@@ -587,6 +594,9 @@ def compute_metrics(
         for name, m in fam.compute(episodes, judge).items():
             m.applies = applies
             out[name] = m
+    for name, m in speech_out_metrics(episodes, judge, asr_judge).items():
+        m.applies = policy != "scripted"
+        out[name] = m
     if episodes:
         for name, m in COST.compute(episodes, judge).items():
             m.applies = policy == "model"

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +108,8 @@ class EvalEpisode:
     error: str | None = None
     wall_s: float = 0.0
     frames: dict[str, Any] | None = None
+    speech_out: dict[str, Any] | None = None
+    audio: Any = field(default=None, repr=False, compare=False)
 
     @property
     def key(self) -> tuple[str, int]:
@@ -121,7 +123,9 @@ class EvalEpisode:
 
     def to_json(self) -> dict[str, Any]:
         """The ``sa-moe.episode/1`` document."""
-        return {"format": FORMAT, **asdict(self)}
+        doc = asdict(replace(self, audio=None))
+        doc.pop("audio")
+        return {"format": FORMAT, **doc}
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], where: str = "episode") -> EvalEpisode:
@@ -131,7 +135,7 @@ class EvalEpisode:
                 f"{where}: format {doc.get('format')!r} is not {FORMAT!r}; it was not written by "
                 "sa-moe eval (or by an incompatible version): evaluate again into another out"
             )
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in fields(cls)} - {"audio"}
         kw = {k: v for k, v in doc.items() if k in known}
         kw["speech"] = [Speech(**s) for s in doc.get("speech", [])]
         kw["references"] = [Reference(**r) for r in doc.get("references", [])]

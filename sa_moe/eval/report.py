@@ -30,7 +30,11 @@ Column = tuple[str, str]  # (header, metric name); a name ending in "/*": one co
 TABLES: tuple[tuple[str, tuple[Column, ...]], ...] = (
     (
         "Speech interaction (paper Table 1; QA scored by the judge below)",
-        (("ASR WER", "speech/asr_wer"), ("QA S2T", "speech/qa_accuracy"), ("QA S2S", "-s2s")),
+        (
+            ("ASR WER", "speech/asr_wer"),
+            ("QA S2T", "speech/qa_accuracy"),
+            ("QA S2S", "speech_out/s2s_qa_accuracy"),
+        ),
     ),
     (
         "Robot manipulation: success rate (Table 2)",
@@ -79,6 +83,16 @@ TABLES: tuple[tuple[str, tuple[Column, ...]], ...] = (
     ),
     ("Context-grounded VQA", (("Accuracy", "vqa/accuracy"),)),
     (
+        "Speech output: the model's voice transcribed by the ASR judge (issue 16)",
+        (
+            ("QA S2S", "speech_out/s2s_qa_accuracy"),
+            ("WER model voice", "speech_out/wer_model"),
+            ("WER espeak cascade", "speech_out/wer_cascade"),
+            ("WER espeak reference (judge floor)", "speech_out/wer_espeak"),
+            ("MCD vs espeak [dB]", "speech_out/mcd_db"),
+        ),
+    ),
+    (
         "CALVIN chains: tasks completed in a row",
         tuple((str(i), f"chain/sr_{i}") for i in range(1, 6)) + (("Avg. len", "chain/avg_len"),),
     ),
@@ -118,7 +132,7 @@ def format_value(name: str, m: Mapping[str, Any] | None, na: bool = False) -> st
 
 
 def _percent(name: str, kind: str) -> bool:
-    return kind == "rate" or name.endswith("_wer")
+    return kind == "rate" or name.endswith("_wer") or "/wer_" in name
 
 
 def _num(name: str, kind: str, x: float, unit: bool = True) -> str:
@@ -181,9 +195,6 @@ def tables_markdown(runs: Sequence[RunView]) -> str:
         for r in runs:
             cells = [r.label]
             for _, name in cols:
-                if name == "-s2s":
-                    cells.append("n/a (no speech synthesizer yet)")
-                    continue
                 m = r.metrics.get(name)
                 cell = format_value(name, m, name in r.na)
                 if m is not None:
@@ -212,11 +223,14 @@ def write_report(
     *,
     na: Sequence[str] = (),
     plots: bool = True,
+    judge: Mapping[str, Any] | None = None,
 ) -> dict[str, Path]:
     """``out/report.md`` of one evaluation from its ``metrics.json`` metrics, and the plots it
-    links (``plots``); ``na``: the metrics that do not apply to the policy; returns the paths."""
+    links (``plots``); ``na``: the metrics that do not apply to the policy; ``judge``: the ASR
+    judge (``metrics.json``'s ``asr_judge``); returns the paths."""
     from .gifs import write_gifs
     from .plots import write_plots
+    from .speech_out import judge_note
 
     out = Path(out)
     label = f"{plan.experiment} ({plan.settings.policy})"
@@ -225,6 +239,8 @@ def write_report(
     plots = write_plots(out, episodes, view.metrics) if plots else []
     seeds = sorted({e.seed for e in episodes})
     crashed = [e for e in episodes if e.error]
+    voiced = [e for e in episodes if e.speech_out]
+    voice_note = judge_note(judge, len(voiced))
     lines = [
         f"# Evaluation: {plan.experiment}",
         "",
@@ -233,6 +249,7 @@ def write_report(
         f"{seeds[0] if seeds else '-'}..{seeds[-1] if seeds else '-'} (seed_offset {plan.seed_offset}); "
         f"env {plan.env}; {plan.block_seconds:g} s blocks; tasks: {', '.join(plan.tasks)}",
         f"- {_judge_note(plan.judge)}; times in seconds (1 s turn-taking and barge-in deadlines)",
+        *([f"- {voice_note}"] if voice_note else []),
         "- cells: value [95% interval] n (Wilson for rates, bootstrap for means and latencies); "
         "n/a: does not apply to this policy; -: not evaluated",
         f"- {len(episodes)} episode(s), {len(crashed)} crashed; records in `episodes/`, numbers "
@@ -250,6 +267,8 @@ def write_report(
         for p in gifs:
             name = p.stem.removeprefix("episode-")
             lines.append(f"[![{name}]({p.relative_to(out).as_posix()})](episodes/{name}.json)")
+    if voiced:
+        lines += ["", *voice_table(voiced)]
     if crashed:
         lines += ["", "## Crashed episodes", ""]
         for e in crashed:
@@ -277,6 +296,39 @@ def write_report(
     return {"report": path, **{f"plot_{p.stem}": p for p in [*plots, *gifs]}}
 
 
+def _cell(text: Any, limit: int = 60) -> str:
+    t = "" if text is None else str(text)
+    t = (t[:limit] + "...") if len(t) > limit else t
+    return t.replace("|", "\\|").replace("\n", " ")
+
+
+def voice_table(voiced: Sequence[EvalEpisode]) -> list[str]:
+    """The report's per-episode speech-output section: the voice, what was said and what the
+    ASR judge heard in it (the model's voice, the cascade, the espeak reference), the MCD."""
+    lines = [
+        "## Speech output",
+        "",
+        "| episode | voice | said | judge heard (model voice) | (cascade) | (espeak reference) "
+        "| MCD [dB] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in voiced:
+        so = e.speech_out or {}
+        heard = so.get("transcripts") or {}
+        mcd = so.get("mcd_db")
+        cells = [
+            f"[{e.name}](episodes/{e.name}.json)",
+            f"[wav]({so.get('wav')})" if so.get("wav") else "-",
+            _cell(so.get("words")),
+            *(_cell(heard.get(k)) if k in heard else "-" for k in ("model", "cascade", "espeak")),
+            "-" if mcd is None else f"{mcd:.2f}",
+        ]
+        if so.get("error"):
+            cells[3] = "error: " + _cell(str(so["error"]).splitlines()[0])
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 # ---------------------------------------------------------------------------------- comparisons
 @dataclass
 class Run:
@@ -296,7 +348,8 @@ class Run:
         tasks = self.plan.get("tasks") or sorted({e.task for e in self.episodes})
         policy = (self.plan.get("settings") or {}).get("policy", "model")
         judge = resolve_judge(self.plan.get("judge", "containment"))
-        return compute_metrics(self.episodes, tasks, policy=policy, judge=judge)
+        asr = self.plan.get("asr_judge")
+        return compute_metrics(self.episodes, tasks, policy=policy, judge=judge, asr_judge=asr)
 
     def objects(self) -> dict[str, Any]:
         """``metric_objects()``, computed once."""

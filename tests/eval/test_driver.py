@@ -42,7 +42,15 @@ def value(res, name):
 def check_metrics_file(path):
     doc = json.loads(path.read_text())
     assert doc["format"] == "sa-moe.metrics/1"
-    assert set(doc) == {"format", "experiment", "checkpoint", "split", "seeds", "metrics"}
+    assert set(doc) == {
+        "format",
+        "experiment",
+        "checkpoint",
+        "split",
+        "seeds",
+        "asr_judge",
+        "metrics",
+    }
     for name, m in doc["metrics"].items():
         assert set(m) == {"value", "n", "ci95", "kind"}, name
         assert m["kind"] in ("rate", "mean", "latency"), name

@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 import torch
-from tests.plugins.speech_out.conftest import tiny_synthesizer
 
 from sa_moe.plugins.speech_out import SpeechOutputError
 from sa_moe.plugins.speech_out.embedded import Chunk
+from tests.plugins.speech_out.conftest import tiny_synthesizer
 
 #: streaming and offline waveforms agree to this (float32, the same ops; measured: 0)
 WAVE_TOL = 1e-5
