@@ -9,6 +9,11 @@ linear means near 1) and its memory at block 60 and at the last block: resident 
 allocator's high-water mark) and live (after ``malloc_trim``), per context row.
 
     python benchmarks/soak.py [--blocks 600] [--reprefill-blocks 120] [--threads auto]
+                              [--context-blocks 120]
+
+``--context-blocks`` is ``run.context_blocks`` (the default of ``sa-moe run``/``eval``: 2 minutes of
+every segment kept); ``--context-blocks 0`` keeps the layout's history (speech and text forever,
+as released), whose block time grows with the cache.
 """
 
 from __future__ import annotations
@@ -77,18 +82,21 @@ def main() -> None:
     ap.add_argument("--blocks", type=int, default=600)
     ap.add_argument("--reprefill-blocks", type=int, default=120)
     ap.add_argument("--threads", default="auto")
+    ap.add_argument("--context-blocks", type=int, default=120)
     args = ap.parse_args()
     threads = use_streaming_threads(args.threads)
     system = ellsa()
     with torch.no_grad():
-        inc = DuplexSession(system, max_action_tokens=16)
+        cap = args.context_blocks or None
+        inc = DuplexSession(system, max_action_tokens=16, context_blocks=cap)
         run(inc, 5)  # warm-up
         t, rows, grow, _ = run(inc, args.blocks)
         n = len(t)
         early = statistics.median(t[49:60])
         late = statistics.median(t[n - 10 :])
         print(
-            f"incremental  {n} blocks, {threads} thread(s): median ms at blocks 50-60 {early:.1f}, "
+            f"incremental  {n} blocks, {threads} thread(s), context_blocks={cap}: median ms at "
+            f"blocks 50-60 {early:.1f}, "
             f"at {n - 9}-{n} {late:.1f}; cache rows {rows[59]} -> {rows[-1]}; rss +{grow:.0f} MB"
         )
         ref = DuplexSession(system, backend="reprefill", max_action_tokens=16)

@@ -38,3 +38,22 @@ def test_sa_moe_run_on_the_embedded_default(tmp_path):
     assert np.corrcoef(sound[0, :n], user[:n])[0, 1] > 0.99  # left: the user, AAC round trip
     assert np.abs(sound[1]).max() < 1e-3  # right: the model, which has no voice here
     assert rec.env_steps == sum(b.env_steps for b in rec.blocks) > 0
+
+
+def test_a_bad_context_cap_is_refused_before_the_build(tmp_path):
+    import pytest
+
+    from sa_moe.commands.run import RunConfigError
+
+    for bad in ("abc", 0, 2.5):
+        cfg = compose(
+            [
+                "experiment=ellsa",
+                "env=tabletop",
+                f"run.context_blocks={bad}",
+                f"run.out_dir={tmp_path / 'x'}",
+            ]
+        )
+        with pytest.raises(RunConfigError, match=r"run.context_blocks=.*whole number of blocks"):
+            run_command(cfg)
+    assert not (tmp_path / "x").exists()

@@ -147,6 +147,9 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
         backend=str(ev.backend),
         temperature=float(ev.temperature),
         max_action_tokens=_eval_int(ev, "max_action_tokens", 1),
+        context_blocks=None
+        if ev.get("context_blocks") is None
+        else _eval_int(ev, "context_blocks", 1),
         max_seconds=_float_or_none(cfg, "max_seconds"),
         experiment=str(cfg.name),
         checkpoint=None,

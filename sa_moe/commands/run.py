@@ -102,6 +102,7 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     _number(run, "seconds", positive=True)
     _number(run, "actions_per_second", positive=True)
     _number(run, "max_action_tokens", int, positive=True)
+    context_blocks = _context_blocks(run.get("context_blocks"))
     out_dir = _out_dir(cfg)
     with open_dict(cfg):
         if run.get("image_size") is not None and "image_size" in cfg.env:
@@ -126,6 +127,7 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
             seed=int(cfg.seed),
             max_action_tokens=int(run.max_action_tokens),
             speech_output=system.speech_output,
+            context_blocks=context_blocks,
         )
     for name in session.unfed:
         seg = session.layout.segment(name)
@@ -181,3 +183,20 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     for k, v in paths.items():
         console.print(f"{k}: {v}")
     return {"record": rec, "paths": paths, "config": OmegaConf.to_container(cfg, resolve=False)}
+
+
+def _context_blocks(value: object) -> int | None:
+    """``run.context_blocks``: a whole number of blocks >= 1, or null (no cap)."""
+    if value is None:
+        return None
+    try:
+        n = int(value)  # type: ignore[arg-type]
+        ok = float(value) == n and not isinstance(value, bool)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or n < 1:
+        raise RunConfigError(
+            f"run.context_blocks={value!r}: give a whole number of blocks >= 1 (e.g. 120: two "
+            "minutes at 1 s blocks), or null to keep the layout's history"
+        )
+    return n

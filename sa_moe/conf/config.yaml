@@ -103,6 +103,7 @@ run:
   instruction_at: 0.2      # when the env's instruction is spoken (espeak-ng)
   events: []               # more utterances: [{at: 6.0, text: "What are you holding?", kind: query}]
   backend: incremental     # incremental (unified KV cache) | reprefill (the authors' way)
+  context_blocks: 120      # keep at most 2 min of every segment in context (null: the layout's, speech/text forever); training episodes are shorter
   task: default            # system prompt: default | asr | qa | vqa
   temperature: 0.0         # 0 = greedy
   max_action_tokens: 64    # FAST ids decoded per block at most
@@ -129,6 +130,7 @@ eval:
   max_seconds: null        # cap on each episode's length [s] (quick looks; null: the protocol's)
   image_size: ${run.image_size}
   backend: ${run.backend}
+  context_blocks: ${run.context_blocks}
   temperature: ${run.temperature}
   max_action_tokens: ${run.max_action_tokens}
   actions_per_second: ${run.actions_per_second}

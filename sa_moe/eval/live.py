@@ -53,6 +53,7 @@ class PlaySettings:
     backend: str = "incremental"
     temperature: float = 0.0
     max_action_tokens: int = 64
+    context_blocks: int | None = None
     max_seconds: float | None = None
     experiment: str | None = None
     checkpoint: str | None = None
@@ -334,6 +335,7 @@ def _session(sc: Any, env: Any, settings: PlaySettings, system: Any, B: float) -
             seed=int(sc.seed),
             max_action_tokens=settings.max_action_tokens,
             speech_output=system.speech_output,
+            context_blocks=settings.context_blocks,
         )
 
 

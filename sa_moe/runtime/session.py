@@ -42,6 +42,9 @@ class DuplexSession:
     ``asr``, ``qa``, ``vqa``). temperature 0 = greedy. max_action_tokens: ids decoded per block
     at most for a segment budgeted in frames. speech_output: the model's voice,
     ``(words, hidden [n_words, hidden]) -> waveform``, called for every block that says something.
+    context_blocks: keep at most this many blocks of every segment in context (``None``: the
+    layout's windows, speech and text forever as released): a long session's per-block cost and
+    cache then stay flat (``HistoryPolicy.capped``).
     """
 
     def __init__(
@@ -58,6 +61,7 @@ class DuplexSession:
         cancel_phrase: str = CANCEL_PHRASE,
         speech_threshold: float = 0.02,
         speech_output: Callable[[str, torch.Tensor], np.ndarray] | None = None,
+        context_blocks: int | None = None,
     ) -> None:
         missing = [k for k in ("model", "layout", "token_ids") if getattr(system, k, None) is None]
         if missing:
@@ -82,7 +86,17 @@ class DuplexSession:
         self.cancel_phrase, self.speech_threshold = cancel_phrase.lower(), speech_threshold
         self.speech_output = speech_output
         self.policy = HistoryPolicy.from_layout(lay)
+        if context_blocks is not None:
+            try:
+                self.policy = self.policy.capped(context_blocks)
+            except ValueError as exc:
+                raise RuntimeSetupError(
+                    f"context_blocks={context_blocks!r}: {exc} (run.context_blocks=null keeps "
+                    "the layout's history)"
+                ) from None
+        self.context_blocks = context_blocks
         self.builder = system.sequence_builder(padding_side="left", apply_history=apply_history)
+        self.builder.policy = self.policy  # the re-prefill context follows the same rule
         self.inputs = []  # (segment, modality, source) of every live input stream
         #: active input segments that no modality feeds (they hold their fill every block)
         self.unfed: list[str] = []

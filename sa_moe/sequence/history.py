@@ -76,6 +76,20 @@ class HistoryPolicy:
         names = ["prompt", *(s.name for s in layout.segments)]
         return cls(windows, names)
 
+    def capped(self, blocks: int) -> HistoryPolicy:
+        """The policy with every segment's window at most ``blocks`` (``None`` -> ``blocks``);
+        the prompt (tag 0) stays forever. A session's bounded context: rows older than
+        ``blocks`` blocks leave, so a long session's cost and memory stay flat."""
+        if isinstance(blocks, bool) or not isinstance(blocks, int) or blocks < 1:
+            raise ValueError(
+                f"HistoryPolicy.capped: blocks={blocks!r}; give a whole number of blocks >= 1 "
+                "(or no cap: keep the layout's windows)"
+            )
+        windows = [self.windows[0]] + [
+            blocks if w is None else min(w, blocks) for w in self.windows[1:]
+        ]
+        return HistoryPolicy(windows, self.names)
+
     def keeps(self, block: int, segment_tag: int, current_block: int) -> bool:
         """Scalar form of ``keep`` (one row)."""
         if segment_tag < 0:

@@ -59,9 +59,42 @@ def test_history_windows_bound_the_cache(fast_tok):
     assert set(s.cache.meta.block[0][s.cache.meta.segment[0] == tag].tolist()) == {7}
 
 
+def test_a_context_cap_bounds_every_segment_and_changes_nothing_before_it(fast_tok):
+    """``context_blocks``: rows older than the cap leave (speech and text too), the prompt stays;
+    before the cap binds the outputs equal the uncapped session's; the re-prefill backend's
+    rebuilt context is bounded by the same rule."""
+    from sa_moe.sequence.history import HistoryPolicy
+
+    system = make_system(fast_tok, history=True)
+    pol = HistoryPolicy.from_layout(system.layout).capped(3)
+    assert pol.windows[0] is None and all(w is not None and w <= 3 for w in pol.windows[1:])
+    free = DuplexSession(system, max_action_tokens=8)
+    capped = DuplexSession(system, max_action_tokens=8, context_blocks=3)
+    ref = DuplexSession(system, backend="reprefill", max_action_tokens=8, context_blocks=3)
+    sizes, ref_sizes = [], []
+    for k, inp in enumerate(blocks(9, speech_blocks=range(9))):
+        a, b = free.step(inp).items[0], capped.step(inp).items[0]
+        ref.step(inp)
+        if k < 3:  # nothing has left yet
+            assert ids(a, "text_out") == ids(b, "text_out"), k
+        sizes.append(len(capped.cache))
+        ref_sizes.append(len(ref.cache))
+    meta = capped.cache.meta
+    blocks_left = set(meta.block[0][meta.segment[0] > 0].tolist())
+    assert blocks_left == {7, 8}  # with block 9 next: the last 3 blocks of every segment
+    assert (meta.block[0] == -1).any()  # the prompt stays
+    assert len(capped.cache) < len(free.cache)
+    assert max(sizes[4:]) - min(sizes[4:]) <= 12  # flat once the cap binds
+    assert max(ref_sizes[4:]) - min(ref_sizes[4:]) <= 12 < ref_sizes[3] - ref_sizes[0]
+    with pytest.raises(RuntimeSetupError, match="context_blocks=0"):
+        DuplexSession(system, context_blocks=0)
+
+
 def test_block_outputs_and_latency(system):
     s = DuplexSession(system, max_action_tokens=16)
-    allowed = set(system.modality("action_out").allowed_ids(system.layout.segment("action_out")).tolist())
+    allowed = set(
+        system.modality("action_out").allowed_ids(system.layout.segment("action_out")).tolist()
+    )
     outs = [s.step(inp) for inp in blocks(4)]
     for o in outs:
         it = o.items[0]
@@ -133,7 +166,9 @@ def test_bad_inputs_are_clear(system):
         s.step(BlockInput(np.zeros(8000, dtype=np.float32), inp.obs))
     with pytest.raises(ValueError, match="non-finite samples"):
         s.step(BlockInput(np.full(16000, np.nan, dtype=np.float32), inp.obs))
-    with pytest.raises(StreamError, match=r"'robot0_eye_in_hand_image'.*it has \['agentview_image'\]"):
+    with pytest.raises(
+        StreamError, match=r"'robot0_eye_in_hand_image'.*it has \['agentview_image'\]"
+    ):
         s.step(BlockInput(inp.audio, {FRONT: inp.obs[FRONT]}))  # a camera missing: named
     with pytest.raises(StreamError, match=r"audio has shape \(2, 16000\)"):
         s.step(BlockInput(np.zeros((2, 16000), np.float32), inp.obs))  # [2, S] on a B=1 stream
