@@ -23,7 +23,8 @@ eval       ``sa-moe eval checkpoint=out/export split=test eval.asr_judge=out/sta
            the paper's metrics (``out/eval``); stage 1's ASR transcribes the model's voice
 =========  ==================================================================================
 
-A step whose output is complete (recorded in ``out/pipeline.json`` and still there) is skipped;
+A step whose output is complete (a dataset of the planned size, a run at its ``max_steps``, an
+``export.json``, a ``metrics.json``) is skipped, whoever made it;
 an interrupted step is run again and resumes (training from its last checkpoint, generation and
 evaluation from the episodes already written). ``out/pipeline.json`` and ``out/pipeline.md`` hold
 every step's command, status and wall time; a failing step stops the pipeline with the tail of its
@@ -335,8 +336,7 @@ def run_steps(steps: Sequence[Step], out: Path, console: Console, cfg: DictConfi
         task = progress.add_task("", total=len(steps))
         for step in steps:
             rec = state["steps"].get(step.name, {})
-            shared = step.name.startswith("data")  # a sweep's jobs share one data_dir
-            if (rec.get("status") == "done" or shared) and step.complete():
+            if step.complete():  # its output is there (a shared dataset, a lost pipeline.json)
                 base = {"argv": step.argv, "output": str(step.output), "seconds": 0.0}
                 rec = {**base, **rec, "status": "done", "skipped": True}
                 state["steps"][step.name] = rec

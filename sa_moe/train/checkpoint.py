@@ -561,6 +561,18 @@ def read_config(path: Path) -> dict[str, Any]:
     return yaml.safe_load((path / CONFIG).read_text()) or {}
 
 
+def _init_step(step: Path) -> str | None:
+    """The ``init_step`` a checkpoint's ``state.json`` records (the step directory its run was
+    started from), or None (older checkpoints: its config's ``train.init`` is followed)."""
+    f = Path(step) / STATE
+    if not f.is_file():
+        return None
+    try:
+        return json.loads(f.read_text()).get("init_step")
+    except ValueError:
+        return None
+
+
 def init_paths(path: Path, config: dict[str, Any] | None = None, depth: int = 8) -> list[Path]:
     """The checkpoints the one at ``path`` was started from (its config's ``train.init``, that
     one's, ...), the first one first. A run saves only what it trained (stage 3: the speech
@@ -577,6 +589,9 @@ def init_paths(path: Path, config: dict[str, Any] | None = None, depth: int = 8)
             return chain[::-1]
         if len(chain) >= depth:
             raise CheckpointError(f"{path}: its train.init chain is longer than {depth}")
+        exact = _init_step(cur)  # the step directory the run really started from
+        if exact is not None:
+            init = exact
         given = Path(str(init)).expanduser()
         found = find_checkpoint(given) if given.exists() else None
         if found is None:

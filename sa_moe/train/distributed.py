@@ -568,6 +568,8 @@ class DistributedTrainer(Trainer):
             "rng": rng_doc,
             "rows": {tp.name: tp.rows.tolist() for tp in self.params if tp.rows is not None},
         }
+        if self.init_step is not None:
+            doc["init_step"] = self.init_step
         if self.strategy == "ddp":
             if self.is_main:
                 ckpt.write_weights(tmp, {tp.name: tp.value() for tp in self.params})

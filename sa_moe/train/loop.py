@@ -282,6 +282,9 @@ class Trainer:
         apply_lora_from_config(system, self.cfg, r)
         self.params: list[TrainParam] = set_trainable_kinds(system, r)
         every = collect_parameters(system, r.trainable)
+        #: the step directory train.init resolved to: recorded in every checkpoint, so loading
+        #: it later follows that step even when the earlier run trained on
+        self.init_step = None if found_init is None else str(found_init[0].resolve())
         if found_init is not None:  # its own train.init chain first (what it did not train)
             for path in [*ckpt.init_paths(found_init[0]), found_init[0]]:
                 loaded, unknown = ckpt.load_weights(path, every)
@@ -562,6 +565,8 @@ class Trainer:
             "schedule": {"step": step, "lr": self.recipe.schedule.lr_at(step)},
             "metrics": self.history[-1] if self.history else {},
         }
+        if self.init_step is not None:
+            state["init_step"] = self.init_step
         return ckpt.save_checkpoint(
             self.out, step, self.params, self.optimizer, state, self.config_text, self.recipe.keep
         )

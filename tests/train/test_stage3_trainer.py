@@ -170,6 +170,27 @@ def test_a_stage3_checkpoint_carries_its_init_chain_and_its_voice(datasets, tmp_
     ).setup().train()
     out = tmp_path / "stage3"
     _run(datasets, out, "train.max_steps=2", "train.val_every=0", f"train.init={stage2}")
+    # stage 2 trains on after stage 3 started from it: stage 3 still loads the step it used
+    Trainer(
+        compose(
+            [
+                "experiment=ellsa",
+                "size=tiny",
+                "train=tiny",
+                f"train.data=[{datasets[0]}]",
+                "train.val_data=[]",
+                "train.val_every=0",
+                "train.max_steps=2",
+                "train.progress=false",
+                "train.threads=1",
+            ]
+        ),
+        stage2,
+        _quiet(),
+    ).setup().train()
+    assert (stage2 / "checkpoints" / "last").read_text().strip() == "2"
+    state = json.loads((out / "checkpoints" / "2" / "state.json").read_text())
+    assert state["init_step"] == str((stage2 / "checkpoints" / "1").resolve())
     cfg = compose(["experiment=ellsa", "size=tiny"])  # no speech_output given
     said: list[str] = []
     system = build_with_checkpoint(cfg, open_checkpoint(out), say=said.append)
