@@ -85,6 +85,9 @@ class DuplexSession:
         self.task, self.seed = task, seed
         self.cancel_phrase, self.speech_threshold = cancel_phrase.lower(), speech_threshold
         self.speech_output = speech_output
+        #: whether the hook takes ``item`` (a batched voice); a plain ``(words, hidden)``
+        #: callable speaks for batch 1 only (``reset`` refuses more)
+        self._hook_items = _takes_item(speech_output)
         self.policy = HistoryPolicy.from_layout(lay)
         if context_blocks is not None:
             try:
@@ -159,6 +162,16 @@ class DuplexSession:
                 f"batch_size must be an int >= 1 (streams in the batch), got {batch_size!r}"
             )
         self.backend.check_batch(b)
+        so = self.speech_output
+        if so is not None:
+            if callable(getattr(so, "start", None)):  # a streaming voice: a new stream too
+                so.start(b, block_seconds=self.layout.block_seconds)
+            elif b > 1 and not self._hook_items:
+                raise RuntimeSetupError(
+                    f"batch_size={b}: the speech_output hook {type(so).__name__} takes (words, "
+                    "hidden) and speaks for one stream; give it an `item` argument, or run "
+                    "batch_size=1"
+                )
         cache = self.system.model.new_cache(b)
         keep = bool(getattr(self.backend, "needs_history", False))
         self.state = StreamState.fresh(b, cache, self.seed, keep_events=keep)
@@ -297,7 +310,11 @@ class DuplexSession:
         hidden = speaking.hidden if speaking is not None else None
         audio = None
         if said and self.speech_output is not None:
-            audio = self.speech_output(said, hidden)
+            audio = (
+                self.speech_output(said, hidden, item=i)
+                if self._hook_items
+                else self.speech_output(said, hidden)
+            )
         return ItemOutput(
             outputs=dec,
             text=said,
@@ -313,3 +330,17 @@ class DuplexSession:
 
 
 __all__ = ["STAGES", "BlockInput", "BlockOutput", "DuplexSession", "ItemOutput"]
+
+
+def _takes_item(hook: Any) -> bool:
+    """Whether ``hook(words, hidden, item=i)`` is accepted (a ``SpeechOutput`` or a callable
+    with an ``item`` parameter)."""
+    if hook is None:
+        return False
+    import inspect
+
+    try:
+        params = inspect.signature(hook).parameters
+    except (TypeError, ValueError):
+        return False
+    return "item" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())

@@ -16,10 +16,10 @@ A speech output (registered with ``sa_moe_register_speech_outputs``, chosen by t
   new (``step(None)``: a block of silence drains the queue); ``backlog(item)`` is the number of
   units still queued and ``reports[item]`` tells what the last step did (``StepReport``);
 - ``flush(item=0)`` speaks the whole queue at once (the end of an episode);
-- calling the object, ``speech_output(words, hidden)``, is ``DuplexSession``'s hook: ``step`` of
-  the one item of a 1-item stream (started on first use). The session calls it only for blocks
-  that say something; a loop drains the backlog in the others with ``step(None)``
-  (``sa_moe.runtime.loop.run_episode`` does).
+- calling the object, ``speech_output(words, hidden, item)``, is ``DuplexSession``'s hook:
+  ``step`` of item ``item`` (the session's ``reset(batch)`` starts a stream of its batch). The
+  session calls it only for blocks that say something; a loop drains the backlog in the others
+  with ``step(None)`` (``sa_moe.runtime.loop.run_episode`` does).
 
 Subclasses implement ``_new_item(item)``, ``_enqueue(state, hidden, text_ids, words) -> units added``,
 ``_speak(state, n) -> float32 [n * samples_per_unit]`` and ``_pending(state) -> units``. The base
@@ -162,15 +162,16 @@ class SpeechOutput(nn.Module):
         n = int(self._pending(st))
         return np.asarray(self._speak(st, n) if n else np.zeros(0), dtype=np.float32)
 
-    def forward(self, words: str, hidden: torch.Tensor | None) -> np.ndarray:
-        """``DuplexSession``'s hook ``(words, hidden [N, d]) -> waveform``: ``step`` of a 1-item
-        stream (``text_ids`` from ``text_ids_for(words)``)."""
-        if self._items and self.batch != 1:
+    def forward(self, words: str, hidden: torch.Tensor | None, item: int = 0) -> np.ndarray:
+        """``DuplexSession``'s hook ``(words, hidden [N, d], item) -> waveform``: ``step`` of item
+        ``item`` of the stream (``text_ids`` from ``text_ids_for(words)``); the session starts
+        the stream with its own batch (``reset``)."""
+        if self._items and not 0 <= item < self.batch:
             raise SpeechOutputError(
-                f"{self.name}: the session hook speaks for one item, but the stream has "
-                f"{self.batch}; call step(..., item=i) per item, or start(1)"
+                f"{self.name}: the session hook speaks for item {item}, but the stream has "
+                f"{self.batch} item(s); start(batch) with the session's batch"
             )
-        return self.step(hidden, self.text_ids_for(words), words=words)
+        return self.step(hidden, self.text_ids_for(words), words=words, item=item)
 
     def text_ids_for(self, words: str) -> list[int] | None:
         """The text ids of ``words`` when the hook gives only words (default: None)."""

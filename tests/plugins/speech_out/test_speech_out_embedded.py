@@ -147,3 +147,40 @@ def test_weights_round_trip_and_parameter_kinds(fast_tok, tmp_path):
     assert set(kinds) == {"synthesizer_connector", "synthesizer"}
     assert all(n.startswith("speech_output.connector.") for n in kinds["synthesizer_connector"])
     assert len(kinds["synthesizer_connector"]) == 6  # Linear, Linear, LayerNorm: weight + bias
+
+
+def test_the_session_hook_speaks_per_item_in_a_batch(fast_tok):
+    """A 2-stream session: each item's words go to its own synthesizer stream (its own units,
+    backlog and context); item 0 of the batch speaks as the same item alone."""
+    from sa_moe.runtime import BlockInput, DuplexSession, RuntimeSetupError
+    from tests.conftest import make_system
+    from tests.runtime.test_session import _always_cancel
+
+    system = make_system(fast_tok)
+    text = system.modalities["text"].tokenizer
+    system.tokenizers["text"] = text
+    _always_cancel(system)  # "Action Cancelled" in every block, every item
+    vocab = system.experts["speech"].vocab_size
+    so = tiny_synthesizer(max_units_per_chunk=40, text_vocab=vocab, tokenizer=text, n_iter=4)
+    session = DuplexSession(system, max_action_tokens=8, speech_output=so)
+    session.reset(2)
+    assert so.batch == 2
+    rng = np.random.default_rng(0)
+    frames = {
+        k: rng.integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)
+        for k in ("agentview_image", "robot0_eye_in_hand_image")
+    }
+    audio = np.zeros((2, 16000), np.float32)
+    out = session.step(BlockInput(audio, frames))
+    waves = [it.audio for it in out.items]
+    assert all(w is not None and np.abs(w).max() > 0 for w in waves)
+    assert so.backlog(0) == so.backlog(1) == 15  # 40 units each, 25 spoken, per item
+    # alone, item 0 speaks the same
+    alone = tiny_synthesizer(max_units_per_chunk=40, text_vocab=vocab, tokenizer=text, n_iter=4)
+    single = DuplexSession(system, max_action_tokens=8, speech_output=alone)
+    one = single.step(BlockInput(audio[0], {k: v[0] for k, v in frames.items()})).items[0]
+    np.testing.assert_allclose(one.audio, waves[0], atol=1e-5)
+    # a plain (words, hidden) callable speaks for one stream only: refused for a batch
+    plain = DuplexSession(system, max_action_tokens=8, speech_output=lambda w, h: np.zeros(10))
+    with pytest.raises(RuntimeSetupError, match="batch_size=2.*item"):
+        plain.reset(2)

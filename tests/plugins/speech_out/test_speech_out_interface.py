@@ -79,13 +79,15 @@ def test_reset_and_flush():
     assert so.backlog() == 0 and so.batch == 1
 
 
-def test_the_session_hook_is_a_one_item_step():
+def test_the_session_hook_is_a_step_of_one_item():
     so = CountingOutput()
     w = so("hello there world", torch.zeros(3, 8))  # started on first use
     assert so.batch == 1 and len(w) == 3 * 640
     so.start(2)
-    with pytest.raises(SpeechOutputError, match="one item"):
-        so("hello", torch.zeros(1, 8))
+    w1 = so("hello", torch.zeros(1, 8), item=1)
+    assert len(w1) == 640 and so.backlog(0) == 0
+    with pytest.raises(SpeechOutputError, match="item 2, but the stream has 2 item"):
+        so("hello", torch.zeros(1, 8), item=2)
 
 
 def test_place_chunks_puts_blocks_at_their_times():
