@@ -19,6 +19,8 @@ cores: a full evaluation takes days here. Tests of this adapter skip when LIBERO
 from __future__ import annotations
 
 import os
+import random
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -159,8 +161,21 @@ class LiberoEnv:
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Load fixed initial state ``seed % 50`` and run the no-op steps; returns (obs, info)."""
-        self._live("reset()").reset()
         self.seed = 0 if seed is None else int(seed)
+        # LIBERO's hard reset places the fixtures with numpy's (and python's) global RNG, and
+        # set_init_state restores the objects only: without a seeded RNG the same initial state
+        # shows another scene depending on what ran before in the process (measured: fixture
+        # bodies moved up to 1.5 cm, 150/255 pixel differences). Seed it from (suite, task,
+        # seed) for the reset, then give the caller's RNG states back.
+        py, npy = random.getstate(), np.random.get_state()
+        try:
+            key = zlib.crc32(f"{self.suite}/{self.task_index}/{self.seed}".encode())
+            random.seed(key)
+            np.random.seed(key)
+            self._live("reset()").reset()
+        finally:
+            random.setstate(py)
+            np.random.set_state(npy)
         state = self.init_states[self.seed % len(self.init_states)]
         raw = self._live("reset()").set_init_state(state)  # a hard reset made a new context
         for _ in range(self.noop_steps):

@@ -50,3 +50,60 @@ def test_real_libero_reset_step_and_flip():
     with pytest.raises(EnvError, match="NaN"):
         env.step([np.nan] * 7)
     env.close()
+
+
+@pytest.mark.libero
+@pytest.mark.skipif(not libero_available(), reason="needs the real LIBERO (optional extra)")
+def test_real_libero_envs_interleaved_render_what_each_renders_alone():
+    """Two LIBERO envs stepped in turn, with a tabletop renderer created and closed between
+    them, give the frames each gives alone (each makes its own GL context current)."""
+    from sa_moe.plugins.envs.tabletop import TabletopEnv
+
+    rng = np.random.default_rng(0)
+    actions = [np.r_[rng.uniform(-0.5, 0.5, 6), -1.0] for _ in range(3)]
+
+    def frames(env, acts):
+        out = [env.reset(seed=1)[0]["agentview_image"].copy()]
+        out += [env.step(a)[0]["agentview_image"].copy() for a in acts]
+        return out
+
+    alone = {}
+    for suite in ("spatial", "goal"):
+        env = LiberoEnv(suite=suite, task=0, image_size=64)
+        alone[suite] = frames(env, actions)
+        env.close()
+    a = LiberoEnv(suite="spatial", task=0, image_size=64)
+    b = LiberoEnv(suite="goal", task=0, image_size=64)
+    got = {"spatial": [a.reset(seed=1)[0]["agentview_image"].copy()],
+           "goal": [b.reset(seed=1)[0]["agentview_image"].copy()]}  # fmt: skip
+    for k, act in enumerate(actions):
+        got["spatial"].append(a.step(act)[0]["agentview_image"].copy())
+        if k == 1:
+            TabletopEnv(suite="object", task=0, image_size=32).close()
+        got["goal"].append(b.step(act)[0]["agentview_image"].copy())
+    a.close()
+    b.close()
+    assert not np.array_equal(alone["spatial"][0], alone["goal"][0])
+    for suite in alone:
+        for k, (x, y) in enumerate(zip(alone[suite], got[suite], strict=True)):
+            np.testing.assert_array_equal(x, y, err_msg=f"{suite} frame {k}")
+
+
+@pytest.mark.libero
+@pytest.mark.skipif(not libero_available(), reason="needs the real LIBERO (optional extra)")
+def test_real_libero_reset_is_a_function_of_the_seed():
+    """LIBERO's hard reset places fixtures with the global RNG: the adapter seeds it per
+    (suite, task, seed), so a reset shows the same scene whatever ran before, and the caller's
+    RNG is left as it was."""
+    import random
+
+    env = LiberoEnv(suite="goal", task=0, image_size=64)
+    first = env.reset(seed=1)[0]["agentview_image"].copy()
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy(), random.getstate()
+    again = env.reset(seed=1)[0]["agentview_image"].copy()
+    assert (np.random.get_state()[1] == before[0]).all() and random.getstate() == before[1]
+    other = env.reset(seed=2)[0]["agentview_image"].copy()
+    env.close()
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, other)
