@@ -283,7 +283,7 @@ def _disambiguate(rows: list[AblationRow]) -> None:
 
 
 def _cell(name: str, m: Mapping[str, Any] | None, na: bool, diff: tuple | None) -> str:
-    from .report import _percent, format_value
+    from .cells import _percent, format_value
 
     cell = format_value(name, m, na)
     if diff is None or m is None or diff[0].diff is None:
@@ -302,7 +302,7 @@ def _cell(name: str, m: Mapping[str, Any] | None, na: bool, diff: tuple | None) 
 
 
 def _columns(cols: Sequence[Column], rows: Sequence[AblationRow]) -> list[Column]:
-    from .report import SUITE_ORDER
+    from .cells import SUITE_ORDER
 
     names = {n for r in rows for n in r.run.doc.get("metrics", {})}
     out: list[Column] = []

@@ -41,13 +41,13 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cache
-from typing import Any
 
 from .errors import EvalError
+from .measure import Judge, Key, Metric, _mean, _rate, _wer_words  # noqa: F401 (re-exported)
 from .records import Block, EvalEpisode
-from .stats import bootstrap_ci, quantile, ratio, wilson
+from .stats import quantile
 
 TURN_SECONDS = 1.0  # turn-taking and barge-in deadline after the user's speech ends
 TRAVEL_LIMIT_M = 0.01  # rejection: "no real action" is end-effector travel under 1 cm
@@ -55,66 +55,6 @@ CANCEL_PHRASE = "Action Cancelled"
 EPS = 1e-6
 STAGES = ("encode", "prefill", "decode", "evict")
 DEFECT_KINDS = ("visual", "semantic", "motion", "out_of_context")
-
-Judge = Callable[[str, Sequence[str]], bool]
-Key = tuple[str, int]
-
-
-# ---------------------------------------------------------------------------------- the result
-@dataclass
-class Metric:
-    """One number with its samples (episode key -> sample, see ``sa_moe.eval.stats``).
-
-    kind: rate | mean | latency (CONVENTIONS ``metrics.json``); applies: False where the policy
-    cannot be scored on it (the scripted demonstrator on speech), reported as n/a.
-    """
-
-    name: str
-    kind: str
-    samples: dict[Key, Any] = field(default_factory=dict)
-    statistic: Callable[[Sequence[Any]], float | None] = ratio
-    applies: bool = True
-
-    @property
-    def value(self) -> float | None:
-        if not self.applies or not self.samples:
-            return None
-        return self.statistic(list(self.samples.values()))
-
-    @property
-    def n(self) -> int:
-        """Episodes (blocks for a rate of blocks: its denominator)."""
-        if not self.applies:
-            return 0
-        if self.kind == "rate":
-            return int(sum(s[1] for s in self.samples.values()))
-        return len(self.samples)
-
-    @property
-    def ci95(self) -> tuple[float, float] | None:
-        if self.value is None:
-            return None
-        if self.kind == "rate":
-            return wilson(sum(s[0] for s in self.samples.values()), self.n)
-        return bootstrap_ci(list(self.samples.values()), self.statistic)
-
-    def to_json(self) -> dict[str, Any]:
-        """``{"value", "n", "ci95", "kind"}`` (value and ci95 null: n/a or no episodes)."""
-        ci = self.ci95
-        return {
-            "value": self.value,
-            "n": self.n,
-            "ci95": None if ci is None else [ci[0], ci[1]],
-            "kind": self.kind,
-        }
-
-
-def _rate(name: str, verdicts: Iterable[tuple[Key, bool]]) -> Metric:
-    return Metric(name, "rate", {k: (float(bool(v)), 1.0) for k, v in verdicts})
-
-
-def _mean(name: str, values: Iterable[tuple[Key, float]]) -> Metric:
-    return Metric(name, "mean", {k: (float(v), 1.0) for k, v in values})
 
 
 # ---------------------------------------------------------------------------------- text helpers
@@ -261,13 +201,6 @@ def asr_counts(ep: EvalEpisode) -> tuple[int, int]:
     hyp = " ".join(_wer_words(answer_to(ep, 0)[0])) if ep.speech else ""
     out = jiwer.process_words(ref, hyp)
     return out.substitutions + out.deletions + out.insertions, len(ref.split())
-
-
-def _wer_words(text: str) -> list[str]:
-    import re
-
-    t = re.sub(r"['\u2019]", "", text.lower())
-    return re.sub(r"[^\w]+", " ", t).split()
 
 
 def _reply_line(ep: EvalEpisode, kinds: Sequence[str]) -> int | None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .cells import SUITE_ORDER, _num, _percent, format_value  # noqa: F401
 from .errors import EvalError
 from .records import EvalEpisode, read_episode
 from .stats import Difference, paired_bootstrap
@@ -110,37 +111,6 @@ TABLES: tuple[tuple[str, tuple[Column, ...]], ...] = (
         ),
     ),
 )
-SUITE_ORDER = ("spatial", "object", "goal", "long", "playtable")
-
-
-# ---------------------------------------------------------------------------------- cells
-def format_value(name: str, m: Mapping[str, Any] | None, na: bool = False) -> str:
-    """A metric's cell: ``value [lo-hi] n=N`` (``n/a`` when it does not apply, ``-`` when there
-    is nothing to score)."""
-    if na:
-        return "n/a"
-    if m is None or m.get("value") is None:
-        return "-"
-    ci = m.get("ci95")
-    v = _num(name, m["kind"], m["value"])
-    inner = (
-        f" [{_num(name, m['kind'], ci[0], unit=False)}-{_num(name, m['kind'], ci[1], unit=False)}]"
-        if ci
-        else ""
-    )
-    return f"{v}{inner} n={m['n']}"
-
-
-def _percent(name: str, kind: str) -> bool:
-    return kind == "rate" or name.endswith("_wer") or "/wer_" in name
-
-
-def _num(name: str, kind: str, x: float, unit: bool = True) -> str:
-    if _percent(name, kind):
-        return f"{100 * x:.1f}" + ("%" if unit else "")
-    if name.endswith("_ms_p50") or name.endswith("_ms_p90"):
-        return f"{x:.0f}"
-    return f"{x:.2f}"
 
 
 def _diff(name: str, kind: str, d: Difference | None) -> str:

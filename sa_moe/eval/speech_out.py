@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import EvalError
-from .metrics import Judge, Metric, _mean, _rate, _wer_words
+from .measure import Judge, Metric, _mean, _rate, _wer_words
 from .records import EvalEpisode
 
 if TYPE_CHECKING:
