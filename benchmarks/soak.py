@@ -19,7 +19,6 @@ as released), whose block time grows with the cache.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import resource
 import statistics
 import time
@@ -29,6 +28,7 @@ import torch
 
 from sa_moe.builders import ellsa
 from sa_moe.runtime import BlockInput, DuplexSession
+from sa_moe.runtime.backends import release_free_heap
 from sa_moe.runtime.threads import use_streaming_threads
 
 
@@ -53,10 +53,7 @@ def blocks(n: int, seed: int = 0):
 def live_mb() -> float:
     """Resident memory after glibc hands its free heap back (``malloc_trim``): what the process
     still holds, without the allocator's high-water mark."""
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except OSError:  # not glibc
-        pass
+    release_free_heap()
     return rss_mb()
 
 

@@ -519,6 +519,8 @@ class LoadedWeights:
     ref: CheckpointRef
     tensors: dict[str, int] = field(default_factory=dict)
     lora: list[str] = field(default_factory=list)
+    #: the checkpoint's trained voice, not loaded: this run speaks with another speech_output
+    voice_skipped: bool = False
 
     @property
     def count(self) -> int:
@@ -577,21 +579,39 @@ def init_chain(ref: CheckpointRef, where: str) -> list[CheckpointRef]:
 def _load_train(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
     """The weights of ``ref``'s ``train.init`` chain (first one first), then its own."""
     loaded = None
-    for init in init_chain(ref, where):
-        got = load_checkpoint(system, init)
+    for init in init_chain(ref, where):  # each link's own tensors (the chain is whole here)
+        got = _load_own(system, init, f"{where} (its train.init {init.path})")
         if loaded is None:
             loaded = LoadedWeights(ref, lora=list(got.lora))
         else:
             loaded.lora += [n for n in got.lora if n not in loaded.lora]
         for owner, n in got.tensors.items():
             loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
+        loaded.voice_skipped |= got.voice_skipped
     own = _load_own(system, ref, where)
     if loaded is None:
         return own
     loaded.lora += [n for n in own.lora if n not in loaded.lora]
     for owner, n in own.tensors.items():
         loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
+    loaded.voice_skipped |= own.voice_skipped
     return loaded
+
+
+def _voice_of(system: System) -> str | None:
+    """The plugin name of the system's speech output (None: it has none)."""
+    so = getattr(system, "speech_output", None)
+    if so is None:
+        return None
+    node = (getattr(system, "cfg", None) or {}).get("speech_output") or {}
+    return str(node.get("_plugin_")) if node else type(so).__name__
+
+
+def _skips_voice(system: System, ref: CheckpointRef) -> bool:
+    """Whether ``ref`` holds a voice that this system does not speak with (``speech_output=``
+    chose another, or none): its speech-output tensors are then left out, not an error."""
+    theirs = (ref.config.get("speech_output") or {}).get("_plugin_")
+    return theirs is not None and _voice_of(system) != str(theirs)
 
 
 def _load_own(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
@@ -603,7 +623,11 @@ def _load_own(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
         with safe_open(str(ref.path / "model.safetensors"), "pt") as f:
             names = list(f.keys())
         read = None
+    skip_voice = _skips_voice(system, ref) and any(n.startswith("speech_output.") for n in names)
+    if skip_voice:
+        names = [n for n in names if not n.startswith("speech_output.")]
     loaded = LoadedWeights(ref, lora=_inject_lora(system, ref, names, where))
+    loaded.voice_skipped = skip_voice
     trainable = list((ref.config.get("train") or {}).get("trainable") or ())
     by_name = {tp.name: tp for tp in collect_parameters(system, trainable)}
     unknown = [n for n in names if n not in by_name]
@@ -613,6 +637,8 @@ def _load_own(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
             f"{unknown[:3]}); the model differs: run with the experiment it was trained as"
         )
     weights = read(by_name) if read else load_file(str(ref.path / "model.safetensors"))
+    if skip_voice:
+        weights = {n: t for n, t in weights.items() if not n.startswith("speech_output.")}
     rows = {}
     if (ref.path / "state.json").is_file():
         rows = _read_json(ref.path / "state.json", where).get("rows", {})
@@ -736,6 +762,9 @@ def _load_export(system: System, ref: CheckpointRef, where: str) -> LoadedWeight
         tensors = export_tensors(ref.path / meta["dir"])
         loaded.tensors[ename] = _copy_into(expert.hf_model, tensors, where, f"expert {ename!r}")
     for prefix, meta in (doc.get("parts") or {}).items():
+        if prefix == "speech_output" and _skips_voice(system, ref):
+            loaded.voice_skipped = True
+            continue
         module = part_module(system, prefix)
         if module is None:
             raise CheckpointMismatchError(
@@ -760,6 +789,13 @@ def load_checkpoint(system: System, ref: CheckpointRef | str | Path) -> LoadedWe
     return _load_train(system, ref, where)
 
 
+def trained_voice(ref: CheckpointRef) -> bool:
+    """Whether ``ref`` (or the run it extends) trained its ``speech_output``: a stage-3 run, or
+    an export of one (its config's ``train.trainable`` names a synthesizer kind)."""
+    kinds = set((ref.config.get("train") or {}).get("trainable") or ())
+    return bool(kinds & {"synthesizer", "synthesizer_connector"})
+
+
 def with_checkpoint_voice(
     cfg: DictConfig, ref: CheckpointRef, say: Callable[[str], None] | None = None
 ) -> DictConfig:
@@ -767,13 +803,15 @@ def with_checkpoint_voice(
     checkpoint trained one (stage 3): a trained model speaks with its own voice by default
     (``speech_output=espeak_cascade`` etc. on the command line still chooses another)."""
     node = ref.config.get("speech_output")
-    if not node or cfg.get("speech_output") is not None:
+    if not node or cfg.get("speech_output") is not None or not trained_voice(ref):
         return cfg
     cfg = cfg.copy()
     with open_dict(cfg):
         cfg.speech_output = OmegaConf.create(node)
     if say is not None:
-        say(f"checkpoint: {ref.label} speaks with its trained speech_output ({node.get('_plugin_')})")
+        say(
+            f"checkpoint: {ref.label} speaks with its trained speech_output ({node.get('_plugin_')})"
+        )
     return cfg
 
 
@@ -802,6 +840,11 @@ def build_with_checkpoint(
     if say is not None:
         lora = f", LoRA into {', '.join(loaded.lora)}" if loaded.lora else ""
         say(f"checkpoint: {ref.label}: {loaded.count} tensors{lora}")
+        if loaded.voice_skipped:
+            say(
+                f"checkpoint: its trained voice is not loaded: this run speaks with "
+                f"speech_output={_voice_of(system)} (leave speech_output= away for its own)"
+            )
     return system
 
 

@@ -303,9 +303,8 @@ def data_argv(rest: Sequence[str]) -> list[str] | str:
         from sa_moe.registry.errors import did_you_mean
 
         got = rest[0] if rest else ""
-        return (
-            f"sa-moe data: give a subcommand, one of {', '.join(DATA_SUBCOMMANDS)}"
-            + (f" ({did_you_mean(got, DATA_SUBCOMMANDS)})" if got else "")
+        return f"sa-moe data: give a subcommand, one of {', '.join(DATA_SUBCOMMANDS)}" + (
+            f" ({did_you_mean(got, DATA_SUBCOMMANDS)})" if got else ""
         )
     out = [f"data.command={rest[0]}"]
     paths = [a for a in rest[1:] if "=" not in a and not a.startswith("-")]
@@ -315,6 +314,7 @@ def data_argv(rest: Sequence[str]) -> list[str] | str:
         out.append(f"data.path='{os.path.abspath(p)}'")
     out += [a for a in rest[1:] if a not in paths]
     return out
+
 
 # Hydra settings for commands that only print: no output dirs or log files for a single run.
 _QUIET = [

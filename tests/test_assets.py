@@ -155,7 +155,9 @@ def test_missing_defaults_name_the_regeneration_command(monkeypatch, tmp_path):
         (FastActionTokenizer.default, "fast"),
         (TextTokenizer.default, "text"),
     ):
-        with pytest.raises(assets.AssetError, match=f"`python -m sa_moe.assets.regenerate --what {what}`"):
+        with pytest.raises(
+            assets.AssetError, match=f"`python -m sa_moe.assets.regenerate --what {what}`"
+        ):
             load()
 
 

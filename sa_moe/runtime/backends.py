@@ -134,9 +134,10 @@ class ReprefillBackend:
 
     def __init__(self, session: Any) -> None:
         self.s = session
-        lay = session.layout
-        #: (segment name, history window) of every windowed segment
-        self.windows = [(seg.name, seg.history) for seg in lay.segments if seg.history is not None]
+        #: (segment name, history window) of every windowed segment, by the session's policy
+        #: (its ``context_blocks`` cap included), so forgotten content follows the same rule
+        pol = session.policy
+        self.windows = [(n, w) for n, w in zip(pol.names[1:], pol.windows[1:]) if w is not None]
 
     def check_batch(self, batch: int) -> None:
         if batch != 1:
@@ -180,4 +181,9 @@ class ReprefillBackend:
                 history[k] = BlockEvents(keep, ev.flags)
 
     def end_block(self, state: StreamState) -> None:
+        """Nothing to evict: the context is rebuilt every block."""
+
+    def after_block(self, state: StreamState) -> None:
+        """Outside the timed stages: give the freed heap back (glibc; a no-op elsewhere), so
+        the baseline's memory follows its context and its latency is not charged for it."""
         release_free_heap()

@@ -238,6 +238,9 @@ class DuplexSession:
             decoded = self.decoder(st, logits)
         with clock("evict"):
             self.backend.end_block(st)
+        after = getattr(self.backend, "after_block", None)
+        if callable(after):  # untimed housekeeping (the re-prefill baseline's heap)
+            after(st)
         heard = (audio.abs().amax(1) > self.speech_threshold).tolist()
         items = [self._item(st, i, decoded[i], events[i], heard[i]) for i in range(st.batch)]
         out = BlockOutput(st.block, items, clock.seconds, self.layout.block_seconds)

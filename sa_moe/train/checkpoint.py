@@ -561,7 +561,7 @@ def read_config(path: Path) -> dict[str, Any]:
     return yaml.safe_load((path / CONFIG).read_text()) or {}
 
 
-def _init_step(step: Path) -> str | None:
+def recorded_init_step(step: Path) -> str | None:
     """The ``init_step`` a checkpoint's ``state.json`` records (the step directory its run was
     started from), or None (older checkpoints: its config's ``train.init`` is followed)."""
     f = Path(step) / STATE
@@ -589,10 +589,13 @@ def init_paths(path: Path, config: dict[str, Any] | None = None, depth: int = 8)
             return chain[::-1]
         if len(chain) >= depth:
             raise CheckpointError(f"{path}: its train.init chain is longer than {depth}")
-        exact = _init_step(cur)  # the step directory the run really started from
-        if exact is not None:
-            init = exact
+        exact = recorded_init_step(cur)  # the step directory the run really started from
         given = Path(str(init)).expanduser()
+        if exact is not None:
+            # that very step; a moved run directory: the same step under the given train.init
+            moved = given / CHECKPOINTS / Path(exact).name
+            given = Path(exact) if Path(exact).exists() else moved
+            init = str(given)
         found = find_checkpoint(given) if given.exists() else None
         if found is None:
             raise CheckpointError(
@@ -628,6 +631,7 @@ __all__ = [
     "is_dcp",
     "init_paths",
     "load_checkpoint",
+    "recorded_init_step",
     "load_rank_rng",
     "load_weights",
     "read_config",

@@ -259,14 +259,24 @@ class Trainer:
         self.config_text = ckpt.config_yaml(self.config)
         self.out.mkdir(parents=True, exist_ok=True)
         found = self._check_resume()
-        found_init = None
+        init_chain: list[Path] = []
+        self.init_step: str | None = None
         if r.init is not None:
-            found_init = ckpt.find_checkpoint(Path(r.init), warn=self.notice)
+            resumed_init = ckpt.recorded_init_step(found[0]) if found is not None else None
+            if resumed_init is not None:  # a resumed run keeps the very step it started from
+                found_init = (Path(resumed_init), {})
+            else:
+                found_init = ckpt.find_checkpoint(Path(r.init), warn=self.notice)
             if found_init is None:
                 raise TrainConfigError(
                     f"train.init={r.init} holds no complete checkpoint; give a training out or "
                     "one of its checkpoints/<step> directories"
                 )
+            #: the step directory train.init resolved to: recorded in every checkpoint, so
+            #: loading it later follows that step even when the earlier run trained on
+            self.init_step = str(found_init[0].resolve())
+            # its own train.init chain (what it did not train), checked before the build
+            init_chain = [*ckpt.init_paths(found_init[0]), found_init[0]]
         if self.is_main:
             ckpt.atomic_write_text(self.out / CONFIG, self.config_text)
         self.threads = use_streaming_threads(r.threads)
@@ -276,21 +286,17 @@ class Trainer:
             self.notice("train.precision=bf16 runs in fp32 on CPU (bf16 autocast is for CUDA)")
         seed_everything(int(self.cfg.get("seed") or 0))
 
-        self._open_tensorboard()
+        self._open_tensorboard(None if found is None else int(found[0].name))
         system = build(self.cfg, parts=self.build_parts)
         self.system = system
         apply_lora_from_config(system, self.cfg, r)
         self.params: list[TrainParam] = set_trainable_kinds(system, r)
         every = collect_parameters(system, r.trainable)
-        #: the step directory train.init resolved to: recorded in every checkpoint, so loading
-        #: it later follows that step even when the earlier run trained on
-        self.init_step = None if found_init is None else str(found_init[0].resolve())
-        if found_init is not None:  # its own train.init chain first (what it did not train)
-            for path in [*ckpt.init_paths(found_init[0]), found_init[0]]:
-                loaded, unknown = ckpt.load_weights(path, every)
-                self.console.print(f"init: {len(loaded)} tensors from {path}", highlight=False)
-                if unknown:
-                    self.notice(f"{len(unknown)} tensors of {path} are not in this system")
+        for path in init_chain:
+            loaded, unknown = ckpt.load_weights(path, every)
+            self.console.print(f"init: {len(loaded)} tensors from {path}", highlight=False)
+            if unknown:
+                self.notice(f"{len(unknown)} tensors of {path} are not in this system")
         self.console.print(parameter_table(every, r.trainable))
         for kind in absent_kinds(every, r.trainable):
             self.notice(f"train.trainable names {kind!r}, which this system does not have")
@@ -419,9 +425,10 @@ class Trainer:
             world=self.world,
         )
 
-    def _open_tensorboard(self) -> None:
+    def _open_tensorboard(self, resume_step: int | None = None) -> None:
         """``train.tensorboard=true``: a ``SummaryWriter`` into ``out/tensorboard`` (rank 0),
-        checked before the build so a missing package costs nothing."""
+        checked before the build so a missing package costs nothing; a resumed run purges the
+        events logged after its checkpoint (as ``metrics.jsonl`` is cut back)."""
         self.tb = None
         if not self.recipe.tensorboard or not self.is_main:
             return
@@ -433,7 +440,8 @@ class Trainer:
                 "'sa-moe[tensorboard]' (or tensorboard), or leave train.tensorboard=false: "
                 "out/metrics.jsonl has the same numbers"
             ) from None
-        self.tb = SummaryWriter(log_dir=str(self.out / TENSORBOARD))
+        purge = None if resume_step is None else resume_step + 1
+        self.tb = SummaryWriter(log_dir=str(self.out / TENSORBOARD), purge_step=purge)
 
     def _data_fingerprint(self) -> dict[str, Any]:
         return {

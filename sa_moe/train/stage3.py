@@ -39,6 +39,7 @@ import torch
 from sa_moe.errors import SaMoeError
 from sa_moe.train.data import kept_rng, micro_batches
 from sa_moe.train.loop import Trainer, TrainError
+from sa_moe.train.recipe import TrainConfigError
 
 if TYPE_CHECKING:
     from sa_moe.build import System
@@ -371,6 +372,14 @@ class Stage3Trainer(Trainer):
     build_parts = (*Trainer.build_parts, "voice")
     trains_speech_output = True
 
+    def __init__(self, cfg: Any, out: Any, console: Any = None, **kwargs: Any) -> None:
+        super().__init__(cfg, out, console, **kwargs)
+        if cfg.get("speech_output") is None:  # before anything is built
+            raise TrainConfigError(
+                "train.stage=3 trains the speech output, and this experiment has none; add "
+                "speech_output=embedded (the trainable default)"
+            )
+
     def _filter_data(self) -> None:
         self.speech_output = _check_speech_output(self.system)
         self.targets = AnswerTargets(self.speech_output.codebook)
@@ -427,7 +436,9 @@ class Stage3Trainer(Trainer):
                 )
             if backward:
                 (ce / n_all + r.mel_weight * l1 / f_all).backward()
-            task = data.refs[items[0]].task if len({data.refs[i].task for i in items}) == 1 else None
+            task = (
+                data.refs[items[0]].task if len({data.refs[i].task for i in items}) == 1 else None
+            )
             sums.add(float(ce.detach()), n, float(l1.detach()), frames, task)
         return sums
 

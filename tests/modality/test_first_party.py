@@ -104,6 +104,8 @@ def test_vocabulary_ranges_are_proven_disjoint(fast_tok):
     ):
         bad = ImageModality(img.tokenizer, cameras=img.roles, offset=1000)
         System.assemble(good.experts, good.layout, [*others(good), bad])
-    with pytest.raises(BuildError, match=r"image \(image\) ids \[1300, 1555\] fall outside its vocabulary of 1404"):
+    with pytest.raises(
+        BuildError, match=r"image \(image\) ids \[1300, 1555\] fall outside its vocabulary of 1404"
+    ):
         bad = ImageModality(img.tokenizer, cameras=img.roles, offset=1300)
         System.assemble(good.experts, good.layout, [*others(good), bad])

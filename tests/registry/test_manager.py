@@ -242,7 +242,9 @@ def test_a_missing_builtin_is_an_error_a_broken_one_is_reported(tmp_path, monkey
     ]
     for missing in ("probe_builtin_missing", "sa_moe.no_such_pkg.plugin"):
         pm = PluginManager(builtins=(missing, "probe_builtin_ok"), autoload_entry_points=False)
-        with pytest.raises(PluginLoadError, match=f"built-in plugin module '{missing}' does not exist"):
+        with pytest.raises(
+            PluginLoadError, match=f"built-in plugin module '{missing}' does not exist"
+        ):
             pm.available("task")
     for m in ("probe_builtin_broken", "probe_builtin_ok"):
         sys.modules.pop(m, None)

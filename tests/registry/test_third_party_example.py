@@ -48,7 +48,10 @@ def test_example_experiment_builds_3_experts_and_runs_a_forward_pass(touch_insta
     assert touch.geometry == speech.geometry and touch.hidden_size == 48 != speech.hidden_size
     seg = system.layout.segment("touch_in")  # tokens and content from the registered modality
     assert (seg.start_token, seg.end_token, seg.content, seg.expert) == (
-        "<|touch_start|>", "<|touch_end|>", "embeddings", "touch"
+        "<|touch_start|>",
+        "<|touch_end|>",
+        "embeddings",
+        "touch",
     )
     enc = system.encoders["touch"]
     assert (enc.out_dim, enc.window, enc.embeddings_per_block) == (48, 25, 4)

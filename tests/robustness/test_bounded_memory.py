@@ -52,3 +52,17 @@ def test_reprefill_forgets_what_the_history_windows_dropped(system):
         assert "speech_in" in ev.content and "text_out" in ev.content  # history: all
     # the snapshot taken before still holds its blocks' content (events are replaced, not edited)
     assert all("image_front" in ev.content for ev in snap[0].events[0][n - 2 :])
+
+
+def test_a_context_cap_makes_reprefill_forget_speech_and_text_too(system):
+    """``context_blocks``: the re-prefill backend forgets every segment's content the cap has
+    passed (speech and text have no window of their own), so its history stays bounded."""
+    from sa_moe.runtime import BlockInput, DuplexSession
+
+    s = DuplexSession(system, backend="reprefill", max_action_tokens=4, context_blocks=2)
+    for audio, obs in _blocks(6):
+        s.step(BlockInput(audio, obs))
+    history = s.state.events[0]
+    for k, ev in enumerate(history):
+        assert ("speech_in" in ev.content) == (k >= 4), k  # forgotten while block 5 was built
+        assert ("text_out" in ev.content) == (k >= 4), k

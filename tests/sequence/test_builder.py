@@ -66,7 +66,10 @@ def test_golden_1s_default():
     assert batch.block_ids[0].tolist() == [-1] * 4 + [0] * 23 + [1] * 27
     assert batch.spans[(0, 1, "text_out")] == (43, 49)
     assert batch.spans[(0, -1, "prompt")] == (0, 4)
-    assert torch.equal(batch.embeds[0], torch.cat([tl.blocks[0].content["speech_in"], tl.blocks[1].content["speech_in"]]))
+    assert torch.equal(
+        batch.embeds[0],
+        torch.cat([tl.blocks[0].content["speech_in"], tl.blocks[1].content["speech_in"]]),
+    )
     assert set(batch.embeds) == {0}
 
 
@@ -163,7 +166,13 @@ def test_text_blocks_labelling():
     assert text_blocks([([1, 2, 3], 2)], 4, budget=2) == [(S,), (S,), (1, 2), (3, S)]
     # a multiple of the budget: the marker gets a block of its own
     assert text_blocks([([1, 2], 0)], 2, budget=2) == [(1, 2), (S,)]
-    assert text_blocks([([7], 0), ([8, 9, 10], 2)], 5, budget=2) == [(7, S), (S,), (8, 9), (10, S), (S,)]
+    assert text_blocks([([7], 0), ([8, 9, 10], 2)], 5, budget=2) == [
+        (7, S),
+        (S,),
+        (8, 9),
+        (10, S),
+        (S,),
+    ]
 
 
 def test_labels_exactly_on_output_targets():
@@ -216,7 +225,13 @@ def test_padding_left_and_right():
     assert r.segment_ids[0, n0:].tolist() == [-1] * (n1 - n0)
     assert lft.spans[(0, 0, "text_out")] == tuple(x + n1 - n0 for x in r.spans[(0, 0, "text_out")])
     # embeddings in row-major order: item 0's block 0, then item 1's blocks 0 and 1
-    want = torch.cat([short.blocks[0].content["speech_in"], long.blocks[0].content["speech_in"], long.blocks[1].content["speech_in"]])
+    want = torch.cat(
+        [
+            short.blocks[0].content["speech_in"],
+            long.blocks[0].content["speech_in"],
+            long.blocks[1].content["speech_in"],
+        ]
+    )
     assert torch.equal(r.embeds[0], want) and torch.equal(lft.embeds[0], want)
     assert int(r.embed_mask.sum()) == want.shape[0]
 
@@ -271,9 +286,7 @@ def test_image_id_offset_maps_raw_codes():
 
     lay = TimeBlockLayout.from_config(cfg)
     b, table = builder(lay)
-    batch = b.build(
-        EpisodeTimeline([ev(speech=0, images={"image_front": [0, 7]}, action_ids=[5])])
-    )
+    batch = b.build(EpisodeTimeline([ev(speech=0, images={"image_front": [0, 7]}, action_ids=[5])]))
     assert render(batch, table)[2:6] == ["A:<boi>", "A:1000", "A:1007", "A:<eoi>"]
 
 
@@ -297,7 +310,13 @@ def test_block_rows_equal_the_full_streams_columns():
     for k in range(3):
         first = full.spans[(0, -1, "prompt")] if k == 0 else full.spans[(0, k, "speech_in")]
         end = full.spans[(0, k, "text_out")][0] + 1  # through <|text_start|>
-        rows = b.block_rows(tl.blocks[k], k, first[0], prompt_ids=tl.prompt_ids if k == 0 else None, stop_at="text_out")
+        rows = b.block_rows(
+            tl.blocks[k],
+            k,
+            first[0],
+            prompt_ids=tl.prompt_ids if k == 0 else None,
+            stop_at="text_out",
+        )
         for f in fields:
             want = getattr(full, f)[:, first[0] : end].clone()
             if f == "labels":

@@ -153,19 +153,29 @@ def test_internal_names_cannot_be_confused_with_llm_bos_eos():
 
 
 def test_a_segment_takes_its_modality_spec_and_refuses_disagreement():
-    touch = ModalitySpec("touch", "embeddings", "<|touch_start|>", "<|touch_end|>", unit="embeddings", role="touch")
-    cfg = {"block_seconds": 1.0, "segments": [{"name": "touch_in", "modality": "touch", "io": "input", "budget": 4}]}
+    touch = ModalitySpec(
+        "touch", "embeddings", "<|touch_start|>", "<|touch_end|>", unit="embeddings", role="touch"
+    )
+    cfg = {
+        "block_seconds": 1.0,
+        "segments": [{"name": "touch_in", "modality": "touch", "io": "input", "budget": 4}],
+    }
     lay = TimeBlockLayout.from_config(cfg, specs={"touch": touch})
     seg = lay.segment("touch_in")
     assert (seg.start_token, seg.end_token, seg.content, seg.expert) == (
-        "<|touch_start|>", "<|touch_end|>", "embeddings", "touch"
+        "<|touch_start|>",
+        "<|touch_end|>",
+        "embeddings",
+        "touch",
     )
     with pytest.raises(LayoutError, match="modality 'touch' has no spec here"):
         TimeBlockLayout.from_config(cfg)
     with pytest.raises(LayoutError, match="modality 'touch' is not registered"):
         TimeBlockLayout.from_config(cfg, specs={"text": PRESET_SPECS["text"]})
     bad = {**cfg, "segments": [{**cfg["segments"][0], "end_token": "<|touch_stop|>"}]}
-    with pytest.raises(LayoutError, match=r"end_token='<\|touch_stop\|>' disagrees with modality 'touch'"):
+    with pytest.raises(
+        LayoutError, match=r"end_token='<\|touch_stop\|>' disagrees with modality 'touch'"
+    ):
         TimeBlockLayout.from_config(bad, specs={"touch": touch})
 
 

@@ -206,6 +206,15 @@ def test_a_stage3_checkpoint_carries_its_init_chain_and_its_voice(datasets, tmp_
     assert len(s2) > 10 and any(k.startswith("experts.action.") for k in s2)
     for name, t in s2.items():  # every tensor stage 2 trained, as stage 2 saved it
         assert torch.equal(by_name[name].detach(), t), name
+    # resumed after stage 2 moved on: stage 3 keeps the stage-2 step it started from
+    _run(datasets, out, "train.max_steps=3", "train.val_every=0", f"train.init={stage2}")
+    state3 = json.loads((out / "checkpoints" / "3" / "state.json").read_text())
+    assert state3["init_step"] == state["init_step"]
+    # another voice chosen on the command line: the experts load, the trained voice is left out
+    said = []
+    other = compose(["experiment=ellsa", "size=tiny", "speech_output=espeak_cascade"])
+    build_with_checkpoint(other, open_checkpoint(out), say=said.append)
+    assert any("its trained voice is not loaded" in m and "espeak_cascade" in m for m in said)
     # the chain's first run gone: named, with the way out
     import shutil
 

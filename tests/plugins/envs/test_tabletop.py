@@ -455,6 +455,7 @@ def test_missing_osmesa_is_a_clear_error():
     assert "osmesa" in last.lower() and "apt-get install libosmesa6" in last
     assert "image_size=None" in last or "unset MUJOCO_GL" in last
 
+
 def test_gripper_force_torque_reads_contact_during_a_grasp():
     """robot0_gripper_force_torque: [substeps, 6] float32 per step; zero in free air, about 2 N
     of vertical contact force while the scripted expert holds the bowl (the held body is carried
