@@ -53,6 +53,11 @@ def test_the_plan_chains_the_stages_with_the_size_recipes(tmp_path) -> None:
     ev = steps["eval"].argv
     assert f"checkpoint={tmp_path / 'export'}" in ev and "episodes=10" in ev
     assert f"eval.asr_judge={tmp_path / 'stage1_speech'}" in ev
+    budgets = {s.name: s.info.get("max_steps") for s in plan(cfg, tmp_path, given)}
+    assert budgets["stage1"] == 40 and budgets["stage2"] == 50  # the tiny recipes' own
+    cfg2 = compose(["experiment=ellsa", "size=tiny", "pipeline.max_steps={stage2: 7}"])
+    budgets = {s.name: s.info.get("max_steps") for s in plan(cfg2, tmp_path, ["train.max_steps=3"])}
+    assert budgets["stage2"] == 7 and budgets["stage3"] == 3  # the pipeline's, then the override
     small = {
         s.name: s.argv for s in plan(compose(["experiment=ellsa", "size=small"]), tmp_path, [])
     }
@@ -111,6 +116,10 @@ def test_a_complete_step_is_skipped_and_a_failing_one_names_its_log(tmp_path) ->
     assert again["steps"]["data"]["seconds"] == first
     md = (out / "pipeline.md").read_text()
     assert "| data | skipped (complete) |" in md
+    # the same dataset planned with another mixture is not this step's output
+    other = _cfg(*extra[:-2], "pipeline.tasks={asr: 5}", f"out={out}")  # dicts merge: a weight
+    step = plan(other, out, [])[0]
+    assert step.name == "data" and not step.complete()
     # a step that fails: the pipeline stops naming it, its log and the way on
     bad = [
         "size=tiny",
