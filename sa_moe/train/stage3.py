@@ -145,7 +145,8 @@ def speech_example(
     mode = ex.meta["mode"]
     layout = system.layout_for(mode)
     timeline = ex.encode(system)
-    batch = system.sequence_builder(mode=mode).build([timeline])
+    device = next(system.model.parameters()).device
+    batch = system.sequence_builder(mode=mode).build([timeline]).to(device)
     was = system.model.training
     system.model.eval()
     try:
@@ -184,14 +185,14 @@ def speech_example(
         per_chunk = answer_chunk_units(tgt, tokenizer, text, [ids for _, ids in blocks], spu)
         for (blk, ids), units in zip(blocks, per_chunk, strict=True):
             start, _ = batch.spans[(0, blk, seg.name)]  # <bot> at start, the ids after it
-            rows = torch.arange(start + 1, start + 1 + len(ids))
+            rows = torch.arange(start + 1, start + 1 + len(ids), device=index.device)
             pos = torch.searchsorted(index, rows)
             if not bool((index[pos.clamp(max=len(index) - 1)] == rows).all()):
                 raise Stage3Error(
                     f"block {blk}: the text rows of {seg.name!r} are not routed to expert "
                     f"{seg.expert!r}; the layout must route the text segment to one expert"
                 )
-            result.chunks.append(Chunk(hidden[pos].detach().clone(), ids, units))
+            result.chunks.append(Chunk(hidden[pos].detach().float().cpu(), ids, units))
         result.mels.append((tgt.units.tolist(), tgt.logmel))
     return result
 

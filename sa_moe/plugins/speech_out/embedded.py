@@ -227,7 +227,7 @@ class UnitSynthesizer(SpeechOutput):
         parts = []
         w = self.unit_embed.weight
         if hidden is not None and len(hidden):
-            h = torch.as_tensor(hidden).to(w.dtype)
+            h = torch.as_tensor(hidden).to(w.device, w.dtype)
             if h.ndim != 2 or h.shape[1] != self.hidden_size:
                 raise SpeechOutputError(
                     f"{self.name}: hidden has shape {tuple(h.shape)}; expected [N, "
@@ -235,7 +235,7 @@ class UnitSynthesizer(SpeechOutput):
                 )
             parts.append(self.connector(h))
         if self.text_embed is not None and text_ids is not None and len(text_ids):
-            ids = torch.as_tensor(list(text_ids), dtype=torch.long)
+            ids = torch.as_tensor(list(text_ids), dtype=torch.long, device=w.device)
             if int(ids.max()) >= self.text_vocab or int(ids.min()) < 0:
                 raise SpeechOutputError(
                     f"{self.name}: text id {int(ids.max())} is outside text_vocab "
@@ -291,7 +291,8 @@ class UnitSynthesizer(SpeechOutput):
     def block_mel(self, context: Sequence[int], units: Sequence[int]) -> torch.Tensor:
         """Log-mel ``[len(units) * 4, n_mels]`` of ``units`` after ``context`` (the decoder's
         ``decoder_context`` previous units)."""
-        ids = torch.as_tensor([*context, *units], dtype=torch.long)[None]
+        dev = self.unit_embed.weight.device
+        ids = torch.as_tensor([*context, *units], dtype=torch.long, device=dev)[None]
         return self.decoder(ids)[0]
 
     def _speak(self, st: _Item, n: int) -> np.ndarray:
@@ -356,6 +357,7 @@ class UnitSynthesizer(SpeechOutput):
     def unit_loss(self, episodes: Sequence[Sequence[Chunk]]) -> tuple[torch.Tensor, int]:
         """Teacher-forced cross-entropy of every chunk's units and ``<eoc>`` over a batch of
         streams (one list of chunks per stream, in block order); returns (summed loss, targets)."""
+        dev = self.unit_embed.weight.device
         seqs, labels = [], []
         for chunks in episodes:
             rows, lab = [], []
@@ -365,20 +367,20 @@ class UnitSynthesizer(SpeechOutput):
                 rows.append(cond)
                 lab += [-100] * (cond.shape[0] - 1)
                 if units:
-                    rows.append(self.unit_embed(torch.as_tensor(units, dtype=torch.long)))
+                    rows.append(self.unit_embed(torch.as_tensor(units, dtype=torch.long, device=dev)))
                 lab += [*units, self.eoc]  # <bou> predicts u_1, .., u_j predicts <eoc>
             seqs.append(torch.cat(rows))
-            labels.append(torch.as_tensor(lab, dtype=torch.long))
+            labels.append(torch.as_tensor(lab, dtype=torch.long, device=dev))
         t = max(s.shape[0] for s in seqs)
         d = self.config.d_model
         x = (
             torch.stack([F.pad(s, (0, 0, 0, t - s.shape[0])) for s in seqs])
             if seqs
-            else torch.zeros(0, 0, d)
+            else torch.zeros(0, 0, d, device=dev)
         )
         y = torch.stack([F.pad(lb, (0, t - lb.shape[0]), value=-100) for lb in labels])
-        valid = torch.stack([torch.arange(t) < s.shape[0] for s in seqs])
-        pos = torch.arange(t)[None].expand(len(seqs), t)
+        valid = torch.stack([torch.arange(t, device=dev) < s.shape[0] for s in seqs])
+        pos = torch.arange(t, device=dev)[None].expand(len(seqs), t)
         logits = self.head(self.lm(x, pos, valid))
         n = int((y != -100).sum())
         loss = F.cross_entropy(
@@ -392,11 +394,12 @@ class UnitSynthesizer(SpeechOutput):
         """L1 of the decoder's log-mel against the rendered log-mel, per ``(units [U], logmel
         [4 U, n_mels])`` of a whole answer (the stream's start as context); returns (summed
         loss, frames)."""
-        total, frames = torch.zeros(()), 0
+        dev = self.unit_embed.weight.device
+        total, frames = torch.zeros((), device=dev), 0
         for units, target in pairs:
             if not len(units):
                 continue
             mel = self.block_mel([self.decoder.pad_id] * self.decoder.context, list(units))
-            total = total + (mel - target[: mel.shape[0]]).abs().mean(1).sum()
+            total = total + (mel - target[: mel.shape[0]].to(dev)).abs().mean(1).sum()
             frames += mel.shape[0]
         return total, frames
