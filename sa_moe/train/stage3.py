@@ -198,16 +198,23 @@ def speech_example(
 
 
 def stage3_sums(
-    speech_output: Any, examples: Sequence[SpeechExample]
+    speech_output: Any, examples: Sequence[SpeechExample], per_example: list | None = None
 ) -> tuple[torch.Tensor, int, torch.Tensor, int]:
-    """(unit CE summed, its targets, mel L1 summed over frames, frames) of ``examples``."""
+    """(unit CE summed, its targets, mel L1 summed over frames, frames) of ``examples``;
+    ``per_example`` (a list) gets each answering example's (unit CE sum, targets)."""
     streams = [ex.chunks for ex in examples if ex.chunks]
     if not streams:
         raise Stage3Error(
             "stage 3 got a batch with no answering block; train on tasks whose episodes answer "
             "(spoken_qa, speaking_while_acting, ...)"
         )
-    ce, n = speech_output.unit_loss(streams)
+    if callable(getattr(speech_output, "unit_losses", None)):
+        per, counts = speech_output.unit_losses(streams)
+        if per_example is not None:
+            per_example += [(float(v), c) for v, c in zip(per.detach(), counts, strict=True)]
+        ce, n = per.sum(), int(sum(counts))
+    else:  # a speech output with only the batch sum: no per-example split
+        ce, n = speech_output.unit_loss(streams)
     l1, frames = speech_output.mel_loss([m for ex in examples for m in ex.mels])
     return ce, n, l1, frames
 
@@ -334,15 +341,18 @@ class Stage3Sums:
         self.frames = 0
         self.tasks: dict[str, list[float]] = {}
 
-    def add(self, ce: float, units: int, l1: float, frames: int, task: str | None = None) -> None:
+    def add(self, ce: float, units: int, l1: float, frames: int) -> None:
+        """Add a micro-batch's sums."""
         self.ce += ce
         self.units += units
         self.l1 += l1
         self.frames += frames
-        if task is not None:
-            t = self.tasks.setdefault(task, [0.0, 0])
-            t[0] += ce
-            t[1] += units
+
+    def add_task(self, task: str, ce: float, units: int) -> None:
+        """Add one episode's unit cross-entropy sum to its task's."""
+        t = self.tasks.setdefault(task, [0.0, 0])
+        t[0] += ce
+        t[1] += units
 
     @property
     def rows(self) -> int:
@@ -428,7 +438,8 @@ class Stage3Trainer(Trainer):
         f_all = max(sum(c[1] for c in counts), 1)
         sums = Stage3Sums(r.mel_weight)
         for items in micro_batches(data.refs, batch, r.micro_batch_size):
-            ce, n, l1, frames = stage3_sums(self.speech_output, [exs[i] for i in items])
+            each: list[tuple[float, int]] = []
+            ce, n, l1, frames = stage3_sums(self.speech_output, [exs[i] for i in items], each)
             want = [example_counts(exs[i], self.frames_per_unit) for i in items]
             if (n, frames) != (sum(w[0] for w in want), sum(w[1] for w in want)):
                 raise TrainError(
@@ -437,10 +448,10 @@ class Stage3Trainer(Trainer):
                 )
             if backward:
                 (ce / n_all + r.mel_weight * l1 / f_all).backward()
-            task = (
-                data.refs[items[0]].task if len({data.refs[i].task for i in items}) == 1 else None
-            )
-            sums.add(float(ce.detach()), n, float(l1.detach()), frames, task)
+            sums.add(float(ce.detach()), n, float(l1.detach()), frames)
+            if each:  # every item answers (the others were left out)
+                for i, (s_i, n_i) in zip(items, each, strict=True):
+                    sums.add_task(data.refs[i].task, s_i, n_i)
         return sums
 
     def train_step(self, step: int) -> dict[str, Any]:

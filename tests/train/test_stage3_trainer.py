@@ -94,8 +94,11 @@ def test_stage3_trains_only_the_speech_output_and_lowers_its_loss(datasets, tmp_
         f"val {val[0]:.6f} -> {val[12]:.6f}"
     )
     assert [m["step"] for m in steps] == list(range(1, 13))
-    for m in steps:  # the loss is its two parts
+    for m in steps:  # the loss is its two parts; the unit loss splits exactly by task
         assert m["loss"] == pytest.approx(m["unit_loss"] + m["mel_loss"], rel=1e-9)
+        per_task = {k: v for k, v in m.items() if k.startswith("unit_loss/")}
+        lo, hi = min(per_task.values()), max(per_task.values())
+        assert per_task and lo - 1e-5 <= m["unit_loss"] <= hi + 1e-5
     assert steps[0]["loss"] == pytest.approx(FIRST_LOSS, abs=1e-3)
     assert steps[-1]["loss"] == pytest.approx(LAST_LOSS, abs=1e-3)
     assert val[12] < val[0] - 0.1  # 2 held-out answers: it generalises a little after 12 steps

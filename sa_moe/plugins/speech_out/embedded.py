@@ -357,6 +357,12 @@ class UnitSynthesizer(SpeechOutput):
     def unit_loss(self, episodes: Sequence[Sequence[Chunk]]) -> tuple[torch.Tensor, int]:
         """Teacher-forced cross-entropy of every chunk's units and ``<eoc>`` over a batch of
         streams (one list of chunks per stream, in block order); returns (summed loss, targets)."""
+        per_stream, counts = self.unit_losses(episodes)
+        return per_stream.sum(), int(sum(counts))
+
+    def unit_losses(self, episodes: Sequence[Sequence[Chunk]]) -> tuple[torch.Tensor, list[int]]:
+        """``unit_loss`` per stream: the summed cross-entropy ``[B]`` (with grad) and the targets
+        of each stream."""
         dev = self.unit_embed.weight.device
         seqs, labels = [], []
         for chunks in episodes:
@@ -367,7 +373,9 @@ class UnitSynthesizer(SpeechOutput):
                 rows.append(cond)
                 lab += [-100] * (cond.shape[0] - 1)
                 if units:
-                    rows.append(self.unit_embed(torch.as_tensor(units, dtype=torch.long, device=dev)))
+                    rows.append(
+                        self.unit_embed(torch.as_tensor(units, dtype=torch.long, device=dev))
+                    )
                 lab += [*units, self.eoc]  # <bou> predicts u_1, .., u_j predicts <eoc>
             seqs.append(torch.cat(rows))
             labels.append(torch.as_tensor(lab, dtype=torch.long, device=dev))
@@ -382,11 +390,11 @@ class UnitSynthesizer(SpeechOutput):
         valid = torch.stack([torch.arange(t, device=dev) < s.shape[0] for s in seqs])
         pos = torch.arange(t, device=dev)[None].expand(len(seqs), t)
         logits = self.head(self.lm(x, pos, valid))
-        n = int((y != -100).sum())
-        loss = F.cross_entropy(
-            logits.reshape(-1, self.K + 1), y.reshape(-1), ignore_index=-100, reduction="sum"
+        counts = (y != -100).sum(1).tolist()
+        ce = F.cross_entropy(
+            logits.reshape(-1, self.K + 1), y.reshape(-1), ignore_index=-100, reduction="none"
         )
-        return loss, n
+        return ce.view(y.shape).sum(1), [int(c) for c in counts]
 
     def mel_loss(
         self, pairs: Sequence[tuple[Sequence[int], torch.Tensor]]
