@@ -48,6 +48,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 
+from sa_moe.commands import override_key
 from sa_moe.errors import SaMoeError
 
 STEPS = ("data", "stage1", "stage2", "stage3", "export", "eval")
@@ -94,16 +95,12 @@ class Step:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _key(override: str) -> str:
-    return override.split("=", 1)[0].lstrip("+~")
-
-
 def forwarded(overrides: Sequence[str]) -> list[str]:
     """The overrides every child gets: all but ``pipeline.*``, ``hydra.*`` and the keys the
     pipeline sets itself (``OWN_KEYS``)."""
     out = []
     for o in overrides:
-        k = _key(o)
+        k = override_key(o)
         if k.startswith(("pipeline.", "hydra.", "hydra/")) or k in OWN_KEYS:
             continue
         out.append(o)
@@ -148,7 +145,7 @@ def _planned_steps(cfg: DictConfig, stage: str, recipe: str, fwd: Sequence[str])
     n = (cfg.pipeline.get("max_steps") or {}).get(stage)
     if n is not None:
         return int(n)
-    given = [o.split("=", 1)[1] for o in fwd if _key(o) == "train.max_steps"]
+    given = [o.split("=", 1)[1] for o in fwd if override_key(o) == "train.max_steps"]
     if given:
         return int(given[-1])
     from sa_moe.conf import CONF_DIR
@@ -226,7 +223,7 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
     mix = "{" + ", ".join(f"{k}: {float(v)}" for k, v in tasks.items()) + "}"
     episodes, val_episodes = int(p.episodes), int(p.val_episodes)
     data_keys = ("env", "data.image_size", "data.workers", "data.params", "seed")
-    data_env = [o for o in fwd if _key(o) in data_keys]
+    data_env = [o for o in fwd if override_key(o) in data_keys]
     has_voice = cfg.get("speech_output") is not None
     steps: list[Step] = []
     for name in names:
@@ -320,7 +317,7 @@ def plan(cfg: DictConfig, out: Path, overrides: Sequence[str]) -> list[Step]:
                 "eval.progress=false",
                 f"episodes={int(p.eval_episodes)}",
             ]
-            if "stage1" in names and not any(_key(o) == "eval.asr_judge" for o in fwd):
+            if "stage1" in names and not any(override_key(o) == "eval.asr_judge" for o in fwd):
                 # the speech expert trained alone for ASR transcribes the model's voice
                 args.append(f"eval.asr_judge={out / DIRS['stage1']}")
             if p.get("eval_tasks"):

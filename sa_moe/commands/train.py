@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 from omegaconf import DictConfig, OmegaConf, open_dict
 from rich.console import Console
 
+from sa_moe.commands import override_key
 from sa_moe.errors import SaMoeError
 from sa_moe.train.recipe import ALONE, Recipe, TrainConfigError
 
@@ -77,7 +78,7 @@ def out_dir(cfg: DictConfig) -> Path:
 
 
 def _given(overrides: list[str], key: str) -> bool:
-    return any(o.split("=", 1)[0].lstrip("+~") == key for o in overrides)
+    return any(override_key(o) == key for o in overrides)
 
 
 def single_expert_config(cfg: DictConfig) -> DictConfig:
