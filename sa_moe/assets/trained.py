@@ -86,8 +86,7 @@ which runs `sa-moe pipeline` with `sa_moe.assets.trained.SHIPPED_RUN`:
 |---|---|
 {timing}
 
-## Measured on the test split (`sa-moe eval`, {metrics.get("split", "test")}; other seeds, speakers
-## and questions than training)
+## Measured on the {metrics.get("split", "test")} split by `sa-moe eval` (other seeds, speakers and questions than training)
 
 {_table(metrics.get("metrics", {}))}
 """

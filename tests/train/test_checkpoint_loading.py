@@ -103,11 +103,19 @@ def test_run_loads_the_trained_weights(trained, tmp_path, monkeypatch) -> None:
     assert all(torch.equal(trainer[n].detach(), t) for n, t in saved.items())
 
 
-def test_auto_without_a_shipped_checkpoint_is_untrained_with_one_notice() -> None:
+def test_auto_takes_the_shipped_checkpoint_or_says_there_is_none() -> None:
+    from sa_moe.checkpoints import shipped_checkpoint
+
     told: list[str] = []
-    assert resolve_checkpoint(compose(["experiment=ellsa"]), notice=told.append) is None
+    shipped = shipped_checkpoint("ellsa", "tiny")
+    assert shipped is not None and shipped.name == "ellsa-tiny"  # sa_moe/assets/checkpoints
+    ref = resolve_checkpoint(compose(["experiment=ellsa"]), notice=told.append)
+    assert ref is not None and ref.kind == "export" and ref.path == shipped and not told
+    assert ref.config["speech_output"]["_plugin_"] == "embedded_units"  # it speaks, trained
+    # an experiment no checkpoint ships for: the untrained model, with one notice line
+    assert resolve_checkpoint(compose(["experiment=ellsa_sva"]), notice=told.append) is None
     assert len(told) == 1 and "\n" not in told[0]
-    assert "no trained checkpoint ships for ellsa at size=tiny" in told[0]
+    assert "no trained checkpoint ships for ellsa_sva at size=tiny" in told[0]
     assert resolve_checkpoint(compose(["experiment=ellsa", "checkpoint=none"]), told.append) is None
     assert len(told) == 1  # none: silently
 
