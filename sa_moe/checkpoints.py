@@ -522,6 +522,13 @@ class LoadedWeights:
     #: the checkpoint's trained voice, not loaded: this run speaks with another speech_output
     voice_skipped: bool = False
 
+    def add(self, other: LoadedWeights) -> None:
+        """Count ``other`` (a link of the same load) in: its tensors, LoRA, skipped voice."""
+        self.lora += [n for n in other.lora if n not in self.lora]
+        for owner, n in other.tensors.items():
+            self.tensors[owner] = self.tensors.get(owner, 0) + n
+        self.voice_skipped |= other.voice_skipped
+
     @property
     def count(self) -> int:
         return sum(self.tensors.values())
@@ -578,23 +585,10 @@ def init_chain(ref: CheckpointRef, where: str) -> list[CheckpointRef]:
 
 def _load_train(system: System, ref: CheckpointRef, where: str) -> LoadedWeights:
     """The weights of ``ref``'s ``train.init`` chain (first one first), then its own."""
-    loaded = None
+    loaded = LoadedWeights(ref)
     for init in init_chain(ref, where):  # each link's own tensors (the chain is whole here)
-        got = _load_own(system, init, f"{where} (its train.init {init.path})")
-        if loaded is None:
-            loaded = LoadedWeights(ref, lora=list(got.lora))
-        else:
-            loaded.lora += [n for n in got.lora if n not in loaded.lora]
-        for owner, n in got.tensors.items():
-            loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
-        loaded.voice_skipped |= got.voice_skipped
-    own = _load_own(system, ref, where)
-    if loaded is None:
-        return own
-    loaded.lora += [n for n in own.lora if n not in loaded.lora]
-    for owner, n in own.tensors.items():
-        loaded.tensors[owner] = loaded.tensors.get(owner, 0) + n
-    loaded.voice_skipped |= own.voice_skipped
+        loaded.add(_load_own(system, init, f"{where} (its train.init {init.path})"))
+    loaded.add(_load_own(system, ref, where))
     return loaded
 
 

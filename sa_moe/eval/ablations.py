@@ -378,8 +378,8 @@ def _gap(alone: Mapping[str, Any] | None, swa: Mapping[str, Any] | None) -> str:
 
 
 def _csv_row(ab, part, row, name, m, diff) -> dict[str, Any]:
-    m = m or {}
-    ci = m.get("ci95") or [None, None]
+    from .cells import difference_columns, metric_columns
+
     d, test = diff if diff is not None else (None, "")
     return {
         "ablation": ab.key,
@@ -389,15 +389,8 @@ def _csv_row(ab, part, row, name, m, diff) -> dict[str, Any]:
         "run": str(row.run.path),
         "experiment": _experiment(row.run),
         "metric": name,
-        "kind": m.get("kind"),
-        "value": m.get("value"),
-        "ci_lo": ci[0],
-        "ci_hi": ci[1],
-        "n": m.get("n"),
-        "diff": None if d is None else d.diff,
-        "diff_lo": None if d is None or d.ci95 is None else d.ci95[0],
-        "diff_hi": None if d is None or d.ci95 is None else d.ci95[1],
-        "n_compared": None if d is None else d.n,
+        **metric_columns(m),
+        **difference_columns(d, "diff", "n_compared"),
         "test": test or None,
         "significant": None if d is None else d.significant,
     }

@@ -38,4 +38,24 @@ def _num(name: str, kind: str, x: float, unit: bool = True) -> str:
     return f"{x:.2f}"
 
 
-__all__ = ["SUITE_ORDER", "format_value"]
+def metric_columns(m: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A metric's CSV columns: ``kind``, ``value``, ``ci_lo``, ``ci_hi``, ``n``."""
+    m = m or {}
+    ci = m.get("ci95") or [None, None]
+    return {"kind": m.get("kind"), "value": m.get("value"), "ci_lo": ci[0], "ci_hi": ci[1],
+            "n": m.get("n")}  # fmt: skip
+
+
+def difference_columns(d: Any, diff: str, n: str) -> dict[str, Any]:
+    """A difference's CSV columns (``Difference`` or None): ``diff``, its interval, the episodes
+    compared (``diff`` and ``n`` name the first and last column)."""
+    ci = None if d is None else d.ci95
+    return {
+        diff: None if d is None else d.diff,
+        "diff_lo": None if ci is None else ci[0],
+        "diff_hi": None if ci is None else ci[1],
+        n: None if d is None else d.n,
+    }
+
+
+__all__ = ["SUITE_ORDER", "difference_columns", "format_value", "metric_columns"]

@@ -21,7 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cells import SUITE_ORDER, _num, _percent, format_value  # noqa: F401
+from .cells import (  # noqa: F401
+    SUITE_ORDER,
+    _num,
+    _percent,
+    difference_columns,
+    format_value,
+    metric_columns,
+)
 from .errors import EvalError
 from .records import EvalEpisode, read_episode
 from .stats import Difference, paired_bootstrap
@@ -428,21 +435,13 @@ def compare(paths: Sequence[str | Path]) -> tuple[list[RunView], list[dict[str, 
         views.append(RunView(r.label, metrics, diffs, na))
         for name, m in metrics.items():
             d = diffs.get(name)
-            ci = m.get("ci95") or [None, None]
             rows.append(
                 {
                     "run": str(r.path),
                     "label": r.label,
                     "metric": name,
-                    "kind": m.get("kind"),
-                    "value": m.get("value"),
-                    "ci_lo": ci[0],
-                    "ci_hi": ci[1],
-                    "n": m.get("n"),
-                    "diff_vs_first": None if d is None else d.diff,
-                    "diff_lo": None if d is None or d.ci95 is None else d.ci95[0],
-                    "diff_hi": None if d is None or d.ci95 is None else d.ci95[1],
-                    "shared": None if d is None else d.n,
+                    **metric_columns(m),
+                    **difference_columns(d, "diff_vs_first", "shared"),
                     "significant": None if d is None else d.significant,
                 }
             )
