@@ -38,6 +38,12 @@ def _out(cfg: DictConfig, what: str) -> Path:
 
 def _mixture(cfg: DictConfig) -> dict[str, float]:
     data = cfg.data
+    if cfg.get("tasks") is not None:
+        raise DataConfigError(
+            f"tasks={OmegaConf.to_container(cfg.tasks) if OmegaConf.is_config(cfg.tasks) else cfg.tasks!r} "
+            "is sa-moe eval's list of task plugins; a dataset's mixture is "
+            "data.tasks={asr: 1.0, spoken_qa: 2.0} (or task=asr)"
+        )
     tasks = OmegaConf.to_container(data.tasks) if data.get("tasks") else {}
     if isinstance(tasks, list):  # data.tasks=[asr,spoken_qa]: equal weights
         tasks = dict.fromkeys(tasks, 1.0)
@@ -81,7 +87,7 @@ def generate_command(cfg: DictConfig, console: Console) -> None:
         split,
         int(episodes),
         env=env,
-        seed_offset=_int(data, "seed_offset"),
+        seed_offset=_int(cfg if cfg.get("seed_offset") is not None else data, "seed_offset"),
         image_size=_int(data, "image_size", 8),
         params=params,
     )

@@ -140,6 +140,16 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
     params = OmegaConf.to_container(ev.params) if ev.get("params") else {}
     if not isinstance(params, dict):
         raise EvalError(f"eval.params={params!r} must map task -> parameters")
+    data_params = cfg.get("data", {}).get("params") if cfg.get("data") is not None else None
+    if not params and data_params:
+        # the scenes a model was trained on (data.params, the same node shape): a pipeline or a
+        # user passes the training command's overrides, and the evaluation plays those scenes
+        data_params = OmegaConf.to_container(data_params)
+        if not isinstance(data_params, dict):
+            raise EvalError(f"data.params={data_params!r} must map task -> parameters")
+        params = {k: v for k, v in data_params.items() if k in tasks}
+        if params:
+            console.print(f"notice: the tasks' parameters come from data.params: {params}")
     settings = PlaySettings(
         policy=policy,
         image_size=_eval_int(ev, "image_size", 8),

@@ -56,7 +56,9 @@ out: null                # where a command writes (run: default runs/run/<experi
 checkpoint: auto         # trained weights: auto (the shipped one, else untrained) | none | DIR (a training out, step or export)
 task: null               # a training/evaluation task (asr, spoken_qa, ...): data.tasks={<task>: 1.0}
 split: null              # train | validation | test | unseen (default data.split)
-episodes: null           # episodes to generate (default data.episodes)
+episodes: null           # episodes to generate or evaluate (default data.episodes / eval.episodes)
+seed_offset: null        # episode i of a split has seed split_start + seed_offset + i (default data/eval.seed_offset)
+tasks: null              # sa-moe eval: the task plugins to run, tasks=[asr,barge_in] (default eval.tasks)
 
 # sa-moe data generate | describe | import (see sa_moe/commands/data.py)
 data:

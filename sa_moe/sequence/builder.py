@@ -7,6 +7,12 @@ relative to the last block built (``HistoryPolicy``: older image/action rows are
 neighbours keep their positions, exactly what the runtime's cache eviction leaves), and pads
 the batch.
 
+Training keeps every row instead (``mask_history=True``) and writes the windows into
+``attn_mask``: the rows of block ``k`` attend to exactly the rows the windows keep while block
+``k`` is built (the runtime's context at block ``k``), so one forward trains every block as it is
+deployed, where dropping would leave the older blocks' images and actions (and their targets)
+out.
+
 Labels are aligned with the logits: ``labels[b, t]`` is the target of the logits at ``(b, t)``,
 in the vocabulary of expert ``expert_ids[b, t]`` (-100 = no loss). Only output segments carry
 targets: in ``<bot> t1 .. tn <eot>`` the ``<bot>`` position predicts ``t1``, ``tn`` predicts
@@ -71,6 +77,8 @@ class SequenceBatch:
     embed_sources: runs of embedding rows in row-major order.
     current_blocks: the block each item's history windows were applied for.
     experts: expert names in route-id order.
+    attn_mask: bool [B, T, T] or None: True where row ``q`` may attend to row ``k`` beyond
+        causality and padding (``mask_history``: each block's own history windows).
     """
 
     input_ids: torch.Tensor
@@ -86,6 +94,7 @@ class SequenceBatch:
     embed_sources: list[EmbedSource]
     current_blocks: list[int]
     experts: tuple[str, ...]
+    attn_mask: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -106,6 +115,7 @@ class SequenceBatch:
             "attention_mask": self.attention_mask,
             "embed_mask": self.embed_mask,
             "embeds": self.embeds or None,
+            "attn_mask": self.attn_mask,
         }
 
     def cache_metadata(self) -> dict[str, torch.Tensor]:
@@ -129,6 +139,7 @@ class SequenceBatch:
             embed_sources=list(self.embed_sources),
             current_blocks=list(self.current_blocks),
             experts=self.experts,
+            attn_mask=None if self.attn_mask is None else self.attn_mask.to(device),
         )
 
 
@@ -158,6 +169,9 @@ class SequenceBuilder:
     loss_blocks: ``"all"``: targets in every kept output segment; ``"last"``: only in the last
         block built, the one whose context equals the runtime's exactly (older blocks were
         generated while rows now dropped were still visible).
+    mask_history: keep every row and put the history windows into ``attn_mask`` per block
+        (training: every block's targets with the context it has when deployed); overrides
+        ``apply_history``.
     """
 
     def __init__(
@@ -170,6 +184,7 @@ class SequenceBuilder:
         pad_id: int = 0,
         apply_history: bool = True,
         loss_blocks: Literal["all", "last"] = "all",
+        mask_history: bool = False,
     ) -> None:
         if padding_side not in ("left", "right"):
             raise ValueError(
@@ -186,7 +201,8 @@ class SequenceBuilder:
             layout.segment(name)
         self.padding_side = padding_side
         self.pad_id = int(pad_id)
-        self.apply_history = apply_history
+        self.mask_history = bool(mask_history)
+        self.apply_history = apply_history and not self.mask_history
         self.loss_blocks = loss_blocks
         self.policy = HistoryPolicy.from_layout(layout)
         for expert in layout.experts:
@@ -467,6 +483,9 @@ class SequenceBuilder:
                     s2 = int(new_index[s]) + off
                     spans[(i, blk, name)] = (s2, s2 + (e - s))
         embeds, sources = self._embeds(streams, currents, apply_history)
+        attn_mask = None
+        if self.mask_history:
+            attn_mask = self._history_mask(out["block_ids"], out["segment_ids"], currents)
         return SequenceBatch(
             input_ids=out["input_ids"],
             expert_ids=out["expert_ids"],
@@ -481,7 +500,27 @@ class SequenceBuilder:
             embed_sources=sources,
             current_blocks=list(currents),
             experts=self.layout.experts,
+            attn_mask=attn_mask,
         )
+
+    def _history_mask(
+        self, block: torch.Tensor, tag: torch.Tensor, currents: list[int]
+    ) -> torch.Tensor:
+        """bool [B, T, T]: row q may see row k when the windows keep k while q's block is built.
+
+        block, tag: [B, T] (padding -2 / -1). The prompt (block -1) and padding rows see
+        everything causality allows; a key row's own window decides per query block.
+        """
+        B, T = block.shape
+        n = max(currents) + 1 if currents else 1
+        cur = torch.arange(n).view(n, 1, 1)  # one row per query block
+        seen = self.policy.keep(block[None].expand(n, B, T), tag[None].expand(n, B, T), cur)
+        seen = seen | (block < 0)[None]  # the prompt and padding stay visible as keys
+        q = block.clamp(min=0)  # [B, T] the query's block (prompt/padding: block 0's view)
+        # out[b, t, k] = seen[q[b, t], b, k]
+        out = seen.permute(1, 0, 2).gather(1, q[:, :, None].expand(B, T, T))
+        out |= (block < 0)[:, :, None]  # prompt and padding queries: causal only
+        return out
 
     def _embeds(
         self, streams: list[_Stream], currents: list[int], apply_history: bool

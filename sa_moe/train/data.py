@@ -73,6 +73,13 @@ def kept_rng() -> Iterator[None]:
         torch.set_rng_state(cpu)
 
 
+def training_builder(system: System, mode: str | None = None) -> Any:
+    """The ``SequenceBuilder`` training uses: every row kept, each block's history windows in
+    its attention mask (``mask_history``), so one forward trains every block exactly as the
+    incremental session sees it."""
+    return system.sequence_builder(mode=mode, mask_history=True)
+
+
 class EpisodeSet:
     """The episodes of ``roots`` (LeRobot dataset directories) for ``system``.
 
@@ -154,7 +161,7 @@ class EpisodeSet:
     def _index(self, dataset: int, index: int, task: str) -> None:
         ex = self._convert(dataset, index)
         mode = str(ex.meta["mode"])
-        batch = self.system.sequence_builder(mode=mode).build(ex.timeline)
+        batch = training_builder(self.system, mode).build(ex.timeline)
         rows = int(batch.attention_mask.sum())
         targets = int((batch.labels != -100).sum())
         self.refs.append(EpisodeRef(dataset, index, task, mode, rows, targets))

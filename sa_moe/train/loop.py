@@ -39,7 +39,13 @@ from rich.console import Console
 
 from sa_moe.errors import SaMoeError
 from sa_moe.train import checkpoint as ckpt
-from sa_moe.train.data import BatchSampler, EpisodeSet, generate_dataset, micro_batches
+from sa_moe.train.data import (
+    BatchSampler,
+    EpisodeSet,
+    generate_dataset,
+    micro_batches,
+    training_builder,
+)
 from sa_moe.train.params import (
     TrainParam,
     absent_kinds,
@@ -472,7 +478,7 @@ class Trainer:
         exs = [data.example(i) for i in items]
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.autocast):
             timelines = [ex.encode(self.system) for ex in exs]
-            batch = self.system.sequence_builder(mode=mode).build(timelines).to(self.device)
+            batch = training_builder(self.system, mode).build(timelines).to(self.device)
             out = self.system.model(**batch.model_inputs(), return_logits=False)
             loss, parts = sequence_losses(
                 self.system.model, out, batch.labels, [r.task for r in refs]

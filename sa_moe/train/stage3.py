@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from sa_moe.errors import SaMoeError
-from sa_moe.train.data import kept_rng, micro_batches
+from sa_moe.train.data import kept_rng, micro_batches, training_builder
 from sa_moe.train.loop import Trainer, TrainError
 from sa_moe.train.recipe import TrainConfigError
 
@@ -146,7 +146,7 @@ def speech_example(
     layout = system.layout_for(mode)
     timeline = ex.encode(system)
     device = next(system.model.parameters()).device
-    batch = system.sequence_builder(mode=mode).build([timeline]).to(device)
+    batch = training_builder(system, mode).build([timeline]).to(device)
     was = system.model.training
     system.model.eval()
     try:

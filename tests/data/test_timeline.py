@@ -438,3 +438,58 @@ def test_a_live_session_runs_the_speech_only_layout() -> None:
     assert session.prompt == sysm.prompt_ids["asr"] and session.observation_keys == []
     out = session.step(BlockInput(speech_only_episode().audio[:SR], {}))
     assert set(out.items[0].outputs) == {"text_out", "action_out"}
+
+
+@pytest.mark.parametrize("name", ["ellsa", "ellsa_sva"])
+def test_history_mask_trains_every_block_as_the_incremental_session_sees_it(name: str) -> None:
+    """One masked forward over the whole episode = the cached stream, block by block.
+
+    The incremental session appends each block's rows to the KV cache and, after the block,
+    evicts the rows its history windows no longer keep; a row's keys were computed while its own
+    block's context was visible. ``mask_history`` keeps every row and restricts attention per
+    block, so every row's logits must equal the cached stream's; and every block's action
+    targets (the dummy fill too) are trained, where the dropped build keeps only the last two.
+    """
+    sysm = system(name)
+    _, tl = tabletop(name)
+    builder = sysm.sequence_builder(mask_history=True)
+    masked = builder.build(tl)
+    assert masked.attn_mask is not None
+    assert masked.attn_mask.shape == (1, masked.length, masked.length)
+    act = sorted(b for (_, b, seg) in masked.spans if seg == "action_out")
+    assert act == list(range(tl.num_blocks))
+    dropped = sysm.sequence_builder().build(tl)
+    assert sorted(b for (_, b, seg) in dropped.spans if seg == "action_out") == [
+        tl.num_blocks - 2,
+        tl.num_blocks - 1,
+    ]
+    assert int((masked.labels != -100).sum()) > int((dropped.labels != -100).sum())
+
+    def rows_by_position(batch, out) -> dict[int, torch.Tensor]:
+        rows: dict[int, torch.Tensor] = {}
+        for e, (expert, idx) in enumerate(zip(sysm.model.experts, out.index, strict=True)):
+            pos = batch.position_ids.reshape(-1).index_select(0, idx)
+            for p, v in zip(pos.tolist(), expert.logits(out.hidden_states[e]), strict=True):
+                rows[p] = v
+        return rows
+
+    with torch.no_grad():
+        full = rows_by_position(masked, sysm.model(**masked.model_inputs(), return_logits=False))
+        cache, cached = sysm.model.new_cache(1), {}
+        for k, ev in enumerate(tl.blocks):
+            part = builder.block_rows(
+                ev, k, int(cache.next_position[0]), prompt_ids=tl.prompt_ids if k == 0 else None
+            )
+            inputs = part.model_inputs() | part.cache_metadata()
+            out = sysm.model(**inputs, cache=cache, return_logits=False)
+            cached |= rows_by_position(part, out)
+            cache.evict(lambda m, k=k: builder.policy.keep_rows(m, k + 1))
+        assert sorted(cached) == sorted(full)
+        worst = max(float((full[p] - cached[p]).abs().max()) for p in full)
+        assert worst < 1e-4, worst
+        # without the mask the rows would see what the session evicted: it matters
+        loose_batch = sysm.sequence_builder(apply_history=False).build(tl)
+        loose = rows_by_position(
+            loose_batch, sysm.model(**loose_batch.model_inputs(), return_logits=False)
+        )
+        assert max(float((loose[p] - full[p]).abs().max()) for p in full) > 1e-3

@@ -29,7 +29,7 @@ SMALL_SO = [
     "speech_output.decoder_hidden=64",
 ]
 #: the tiny stage-3 run below (torch 2.13 CPU, fp32, 1 thread): steps 1 and 12
-FIRST_LOSS, LAST_LOSS = 6.810139, 4.249522
+FIRST_LOSS, LAST_LOSS = 6.809229, 4.247533
 
 
 @pytest.fixture(scope="module")

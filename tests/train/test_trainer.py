@@ -26,8 +26,8 @@ TASKS = {"asr": 1.0, "spoken_qa": 1.0, "speech_manipulation": 1.0}
 
 #: the tiny stage-2 recipe on the 6 + 3 episodes below (torch 2.13 CPU, fp32, 1 thread); they
 #: change when a model, tokenizer, task generator, layout or the trainer's order changes
-FIRST_LOSS, LAST_LOSS = 8.251007, 1.187928  # steps 1 and 50
-VAL_BEFORE, VAL_AFTER = 8.237928, 1.758246  # val/loss at steps 0 and 50
+FIRST_LOSS, LAST_LOSS = 8.251007, 1.281238  # steps 1 and 50
+VAL_BEFORE, VAL_AFTER = 8.252227, 2.090529  # val/loss at steps 0 and 50
 
 
 @pytest.fixture(scope="module")
