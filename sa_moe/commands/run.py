@@ -158,6 +158,8 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
         )
     finally:
         env.close()
+    rec.experiment = str(cfg.name or "")
+    rec.checkpoint = "none" if ckpt is None else ckpt.label  # as sa-moe eval records it
     paths = write_outputs(rec, frames, out_dir)
     table = Table(title="per block")
     for col in ("block", "heard", "said", "acting", "ms", "rtf"):

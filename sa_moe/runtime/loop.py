@@ -31,6 +31,10 @@ from .session import BlockInput, DuplexSession
 SAMPLE_RATE = 16000
 
 
+#: the version of ``episode.json`` (CONVENTIONS "Files"; ``sa_moe.eval.records.FORMAT`` too)
+EPISODE_FORMAT = "sa-moe.episode/1"
+
+
 @dataclass
 class Utterance:
     """Something the user says at ``at`` seconds (``kind``: instruction, query or interrupt)."""
@@ -75,13 +79,18 @@ class EpisodeRecord:
     latency: dict[str, Any] = field(default_factory=dict)
     malformed_blocks: int = 0
     speech_sample_rate: int = 0
+    experiment: str = ""
+    checkpoint: str = "none"  # the trained weights (CheckpointRef.label; "none": untrained)
+    suite: str | None = None  # the simulator suite, where the env has one
+    seed: int = 0
     #: audio tracks ("user" at 16 kHz, "model" at speech_sample_rate), written as WAV, not JSON
     audio: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def to_json(self) -> str:
+        """``episode.json`` (``sa-moe.episode/1``, the format ``sa-moe eval`` records use)."""
         out = asdict(replace(self, audio={}))
         out.pop("audio")
-        return json.dumps(out, indent=2)
+        return json.dumps({"format": EPISODE_FORMAT, **out}, indent=2)
 
 
 def place_speech(
@@ -139,8 +148,9 @@ def run_episode(
     hold_steps = max(1, round(block_s * float(env.control_hz) / steps_per_action))
     instruction = next((u.text for u in script if u.kind == "instruction"), "")
     rec = EpisodeRecord(
-        env=env.name, task=env.task_name, instruction=instruction, script=list(script)
-    )
+        env=env.name, task=env.task_name, instruction=instruction, script=list(script),
+        suite=getattr(env, "suite", None), seed=int(seed),
+    )  # fmt: skip
     frames_out: list[np.ndarray] = []
     # a hold keeps the gripper as the reset left it (CALVIN opens with +1, LIBERO with -1)
     gripper = float(getattr(env, "gripper_command", getattr(env, "gripper_open", -1.0)))
