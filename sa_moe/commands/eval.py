@@ -3,6 +3,8 @@
     sa-moe eval experiment=ellsa episodes=20 out=runs/eval/ellsa
     sa-moe eval experiment=ellsa 'eval.tasks=[speech_manipulation,barge_in]' eval.seed_offset=50
     sa-moe eval experiment=ellsa_calvin env=playtable eval.tasks=[calvin_chain] episodes=100
+    sa-moe eval experiment=ellsa env=libero env.suite=goal tasks=[speech_manipulation] episodes=500
+    sa-moe eval experiment=ellsa_calvin env=calvin paths.calvin_dataset=DIR tasks=[calvin_chain]
     sa-moe eval experiment=ellsa eval.policy=scripted out=runs/eval/scripted   (the upper bound)
     sa-moe eval experiment=ellsa eval.policy=noop|random                       (the floors)
     sa-moe eval experiment=ellsa eval.export=[fdb]    (also out/fdb/: Full-Duplex-Bench samples)
@@ -13,6 +15,11 @@ This is the one place that reads ``cfg.eval``; every setting is checked before a
 ``checkpoint=auto|none|DIR`` is the top-level key (``sa_moe.checkpoints``); ``tasks``,
 ``seed_offset``, ``split`` and ``episodes`` are read at the top level where the config has them
 (CONVENTIONS; ``+tasks=[...]``), else from ``eval.*``.
+
+On the real benchmarks (``env=libero``, ``env=calvin``: the adapters, optional extras) the acting
+tasks play the benchmark's own scenes: ``env.suite`` (one suite or a list) is the LIBERO suite
+of every task that draws suites (``eval.params.<task>.suites`` overrides it); the env node's
+other settings (CALVIN's ``dataset_path``, LIBERO's ``noop_steps``) build every episode's env.
 """
 
 from __future__ import annotations
@@ -140,6 +147,7 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
     params = OmegaConf.to_container(ev.params) if ev.get("params") else {}
     if not isinstance(params, dict):
         raise EvalError(f"eval.params={params!r} must map task -> parameters")
+    explicit = {str(k): dict(v or {}) for k, v in params.items()}
     data_params = cfg.get("data", {}).get("params") if cfg.get("data") is not None else None
     if not params and data_params:
         # the scenes a model was trained on (data.params, the same node shape): a pipeline or a
@@ -150,6 +158,9 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
         params = {k: v for k, v in data_params.items() if k in tasks}
         if params:
             console.print(f"notice: the tasks' parameters come from data.params: {params}")
+    env_options = None
+    if env in ("libero", "calvin"):
+        params, env_options = _adapter_params(cfg, env, tasks, params, explicit)
     settings = PlaySettings(
         policy=policy,
         image_size=_eval_int(ev, "image_size", 8),
@@ -179,9 +190,43 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
         judge=str(ev.judge),
         params={str(k): dict(v or {}) for k, v in params.items()},
         asr_judge=asr_judge,
+        env_options=env_options,
     )
     check_plan(plan)  # a bad eval.asr_judge is refused here, before anything is built
     return plan
+
+
+#: env node keys that name the scene (the tasks pick scenes) or are eval's (eval.image_size)
+SCENE_KEYS = ("_plugin_", "suite", "task", "image_size")
+
+
+def _adapter_params(
+    cfg: DictConfig, env: str, tasks: list[str], params: dict, explicit: dict
+) -> tuple[dict, dict | None]:
+    """(the tasks' parameters, the env options) on a real benchmark's adapter: ``env.suite``
+    becomes the suites of every task that draws suites (unless ``eval.params`` names them; an
+    unknown suite is refused with a "did you mean"), the node's other keys build its env."""
+    from sa_moe.eval.driver import task_envs
+    from sa_moe.plugins.envs.base import EnvError
+    from sa_moe.registry import lookup
+
+    node = OmegaConf.to_container(cfg.env, resolve=True)
+    params = {str(k): dict(v or {}) for k, v in params.items()}
+    if env == "libero":
+        from sa_moe.plugins.envs.libero_adapter import check_suite
+
+        raw = node.get("suite") or "spatial"
+        raw = [raw] if isinstance(raw, str) else list(raw)
+        try:
+            suites = list(dict.fromkeys(check_suite(s) for s in raw))
+        except EnvError as err:
+            raise EvalError(f"env.suite: {err}") from None
+        for name in tasks:
+            if env in task_envs(name) and hasattr(lookup("tasks", name), "default_suites"):
+                if "suites" not in explicit.get(name, {}):
+                    params[name] = {**params.get(name, {}), "suites": suites}
+    options = {k: v for k, v in node.items() if k not in SCENE_KEYS and v is not None}
+    return params, options or None
 
 
 def eval_command(cfg: DictConfig, console: Console | None = None) -> Any:

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-SUITE_ORDER = ("spatial", "object", "goal", "long", "playtable")
+SUITE_ORDER = ("spatial", "object", "goal", "long", "libero_90", "playtable", "calvin")
 
 
 def format_value(name: str, m: Mapping[str, Any] | None, na: bool = False) -> str:

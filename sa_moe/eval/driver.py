@@ -52,7 +52,9 @@ class EvalPlan:
     task -> its parameters; ``block_seconds``: the experiment layout's; ``judge``: the QA scorer;
     ``checkpoint_path``: the trained weights the model policy loads (None: untrained);
     ``asr_judge``: the checkpoint of the ASR that transcribes the model's voice (None: the
-    speech-to-speech metrics are not measured; ``sa_moe.eval.speech_out``)."""
+    speech-to-speech metrics are not measured; ``sa_moe.eval.speech_out``); ``env_options``: the
+    env node's settings every scenario's env is built with (``env=calvin``'s ``dataset_path``,
+    ``env=libero``'s ``noop_steps``; None: none)."""
 
     experiment: str
     tasks: list[str]
@@ -66,6 +68,7 @@ class EvalPlan:
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     checkpoint_path: str | None = None
     asr_judge: str | None = None
+    env_options: dict[str, Any] | None = None
 
     def jobs(self) -> list[tuple[str, int, int]]:
         """(task, episode index, seed) of every episode the plan plays (the scripted
@@ -99,6 +102,34 @@ def task_envs(name: str) -> tuple[str, ...]:
     return tuple(getattr(lookup("tasks", name), "envs", ()))
 
 
+def refused_reason(name: str, env: str | None) -> str:
+    """Why task ``name`` does not run on ``env`` (its own reason where it gives one)."""
+    from sa_moe.registry import lookup
+
+    why = dict(getattr(lookup("tasks", name), "refused_envs", {}) or {}).get(env)
+    if why:
+        return f"cannot run on env={env}: {why}"
+    return f"runs on {', '.join(task_envs(name))}, not env={env}"
+
+
+#: the real benchmarks behind adapters (optional extras; no scripted demonstrator)
+ADAPTER_ENVS = ("libero", "calvin")
+
+
+def adapter_missing(env: str | None, options: Mapping[str, Any] | None = None) -> str | None:
+    """The one line saying why adapter env ``env`` cannot run here (None: it can, or it is not
+    an adapter)."""
+    if env == "libero":
+        from sa_moe.plugins.envs.libero_adapter import libero_missing
+
+        return libero_missing()
+    if env == "calvin":
+        from sa_moe.plugins.envs.calvin_adapter import calvin_missing
+
+        return calvin_missing((options or {}).get("dataset_path"))
+    return None
+
+
 def default_tasks(env: str | None) -> list[str]:
     """Every registered task that runs on ``env`` or needs none, in the paper's table order."""
     from sa_moe.registry import available
@@ -126,12 +157,20 @@ def check_plan(plan: EvalPlan) -> None:
     registry = get_plugin_manager().registry("task")
     for name in plan.tasks:
         registry.get(name)  # an unknown name: the registry's error with "did you mean"
-        envs = task_envs(name)
-        if envs and plan.env not in envs:
-            raise EvalError(
-                f"task {name!r} runs on {', '.join(envs)}, not env={plan.env}; evaluate it with "
-                f"env={envs[0]} (into another out)"
-            )
+    off = [n for n in plan.tasks if task_envs(n) and plan.env not in task_envs(n)]
+    if off:
+        name, envs = off[0], task_envs(off[0])
+        rest = [n for n in plan.tasks if n not in off] or default_tasks(plan.env)
+        raise EvalError(
+            f"task {name!r} {refused_reason(name, plan.env)}; evaluate the others with "
+            f"tasks=[{','.join(rest)}], and {name} with env={envs[0]} into another out"
+        )
+    if plan.env in ADAPTER_ENVS and plan.settings.policy == "scripted":
+        raise EvalError(
+            f"eval.policy=scripted: the real {plan.env.upper()} has no scripted demonstrator; use "
+            f"eval.policy=model|noop|random on env={plan.env} (the scripted upper bound runs on "
+            "env=tabletop or env=playtable)"
+        )
     stray = sorted(set(plan.params) - set(plan.tasks))
     if stray:
         raise EvalError(f"eval.params names task(s) {stray} that the evaluation does not run")
@@ -143,6 +182,9 @@ def check_plan(plan: EvalPlan) -> None:
         from .speech_out import check_judge
 
         check_judge(plan.asr_judge)  # as data: a bad judge is refused before any episode
+    missing = adapter_missing(plan.env, plan.env_options)
+    if missing is not None and any(plan.env in task_envs(n) for n in plan.tasks):
+        raise EvalError(missing)
 
 
 # ---------------------------------------------------------------------------------- workers
@@ -226,6 +268,8 @@ def run_job(
     try:
         task = _task(name, plan.env, plan.params.get(name, {}))
         sc = task.scenario(seed, plan.split)
+        if sc.env is not None and plan.env_options and sc.env.get("_plugin_") == plan.env:
+            sc.env = {**plan.env_options, **sc.env}
         system = _system(plan.checkpoint_path) if plan.settings.policy == "model" else None
         rec = play(sc, index, task=task, settings=plan.settings, system=system,
                    block_seconds=plan.block_seconds)  # fmt: skip

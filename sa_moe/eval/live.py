@@ -308,8 +308,10 @@ def play(
 
 
 def _no_cameras(sc: Any, settings: PlaySettings) -> dict[str, Any]:
-    """The random and no-op policies see nothing: the built-in simulators render no camera."""
-    if settings.policy == "model" or sc.env.get("_plugin_") not in ("tabletop", "playtable"):
+    """The random and no-op policies see nothing: the envs that can render no camera do not
+    (LIBERO always renders both)."""
+    if settings.policy == "model" or sc.env.get("_plugin_") not in ("tabletop", "playtable",
+                                                                    "calvin"):  # fmt: skip
         return {}
     return {"cameras": ()}
 

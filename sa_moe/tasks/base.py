@@ -30,13 +30,16 @@ class Task:
     """Base class of task plugins (subclass; set ``name`` and implement ``scenario``).
 
     voice: the user's voice (``EspeakSynthesizer``-like: ``synthesize(text, speaker)`` ->
-    float32 [samples] at 16 kHz); envs: which simulators the task runs on (empty: speech only).
+    float32 [samples] at 16 kHz); envs: which simulators the task runs on (empty: speech only);
+    refused_envs: envs it cannot run on, each with the reason.
     Constructor keywords are the task's parameters from the config (``data.params.<task>``).
     """
 
     name: ClassVar[str] = ""
     envs: ClassVar[tuple[str, ...]] = ()
     description: ClassVar[str] = ""
+    #: env -> why the task cannot run there (said when an evaluation on that env names it)
+    refused_envs: ClassVar[dict[str, str]] = {}
 
     def __init__(self, voice: Any = None, *, env: str | None = None, **params: Any) -> None:
         if voice is None:

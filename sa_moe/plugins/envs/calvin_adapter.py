@@ -33,6 +33,14 @@ from sa_moe.plugins.envs.playtable.tasks import TASK_NAMES, TASKS
 
 CAMERAS = ("rgb_static", "rgb_gripper")
 EP_LEN = 360
+#: the one line ``sa-moe eval env=calvin`` says when CALVIN is missing
+INSTALL_LINE = (
+    "env=calvin needs the real CALVIN, which is not installed here (import {what} failed: {err}); "
+    "install the optional extra into the environment that runs sa-moe (its own virtual "
+    "environment: CALVIN pins old gym/hydra): pip install -e calvin/calvin_env -e "
+    "calvin/calvin_models from CALVIN's repository with a dataset split (see "
+    "sa_moe/plugins/envs/calvin_adapter.py), or evaluate the built-in play table with env=playtable"
+)
 INSTALL_HINT = (
     "the real CALVIN is not installed (import {what} failed: {err}). It is an optional extra: "
     "install calvin_env and calvin_models with a dataset split in a separate virtual environment "
@@ -50,6 +58,24 @@ def calvin_available() -> bool:
     return True
 
 
+def calvin_missing(dataset_path: str | os.PathLike | None = None) -> str | None:
+    """None when CALVIN can run (``calvin_env`` and ``calvin_agent`` import and the dataset
+    split ``dataset_path``, else ``$CALVIN_DATASET``, is a directory); else the one line why."""
+    for what in ("calvin_env", "calvin_agent"):
+        try:
+            __import__(what)
+        except Exception as err:  # noqa: BLE001 - any import failure means "not usable"
+            return INSTALL_LINE.format(what=what, err=f"{type(err).__name__}: {err}")
+    path = dataset_path or os.environ.get("CALVIN_DATASET")
+    if not path or not Path(path).is_dir():
+        return (
+            f"env=calvin: the CALVIN dataset split {path!r} is not a directory; pass "
+            "paths.calvin_dataset=DIR (the split holding .hydra/merged_config.yaml, e.g. "
+            "calvin_debug_dataset/validation) or set CALVIN_DATASET"
+        )
+    return None
+
+
 def _default_tasks_config() -> Path:
     """CALVIN's oracle config shipped with ``calvin_models`` (``new_playtable_tasks.yaml``)."""
     import calvin_agent
@@ -65,7 +91,9 @@ class CalvinEnv(CalvinConventions):
     (``get_env_state_for_initial_condition``), ``set_task(name)`` starts a subtask (the oracle's
     start info), ``step(action [7])`` applies a relative action (gripper binarised to CALVIN's
     +-1), ``info["success"]`` is CALVIN's oracle. Observations: ``robot_obs`` [15], ``scene_obs``
-    [24] and the requested ``rgb_*`` images, as the built-in play table's.
+    [24] and the requested ``rgb_*`` images, as the built-in play table's. ``image_size`` is
+    accepted for the uniform ``make(name, image_size=...)`` of evaluation and ignored: CALVIN
+    renders at its scene config's sizes (200 and 84 px), which the image modality resizes.
     """
 
     name = "calvin"
@@ -80,6 +108,7 @@ class CalvinEnv(CalvinConventions):
         cameras: Sequence[str] = CAMERAS,
         max_steps: int = EP_LEN,
         show_gui: bool = False,
+        image_size: int | None = None,
     ) -> None:
         try:
             import hydra

@@ -39,3 +39,20 @@ def test_real_calvin_observations_and_noop_chain():
         assert res.avg_len == 0.0
     finally:
         env.close()
+
+
+def test_adapter_against_the_fake_calvin(monkeypatch, tmp_path):
+    from sa_moe.plugins.envs.calvin_adapter import calvin_missing
+    from tests.robustness import fake_calvin
+
+    dataset = fake_calvin.install(monkeypatch, tmp_path)
+    assert calvin_missing(dataset) is None
+    assert "paths.calvin_dataset=DIR" in calvin_missing(tmp_path / "none")
+    state, seq = sample_chains(1, seed=0)[0]
+    env = CalvinEnv(dataset_path=dataset, image_size=64, cameras=())  # image_size: CALVIN's own
+    obs, _ = env.reset(seed=0, options={"state": state, "task": seq[0]})
+    assert set(obs) == {"robot_obs", "scene_obs"} and fake_calvin.STARTS == [state]
+    fake_calvin.SUCCESS_AFTER[0] = 2
+    assert [env.step(np.zeros(7))[4]["success"] for _ in range(2)] == [False, True]
+    assert env.max_steps == 360 and env.task_name == seq[0]
+    env.close()

@@ -93,8 +93,8 @@ def test_real_libero_envs_interleaved_render_what_each_renders_alone():
 @pytest.mark.skipif(not libero_available(), reason="needs the real LIBERO (optional extra)")
 def test_real_libero_reset_is_a_function_of_the_seed():
     """LIBERO's hard reset places fixtures with the global RNG: the adapter seeds it per
-    (suite, task, seed), so a reset shows the same scene whatever ran before, and the caller's
-    RNG is left as it was."""
+    (suite, task, initial state), so a reset shows the same scene whatever ran before, and the
+    caller's RNG is left as it was."""
     import random
 
     env = LiberoEnv(suite="goal", task=0, image_size=64)
@@ -107,3 +107,32 @@ def test_real_libero_reset_is_a_function_of_the_seed():
     env.close()
     np.testing.assert_array_equal(first, again)
     assert not np.array_equal(first, other)
+
+
+def test_suites_by_either_name_with_did_you_mean():
+    from sa_moe.plugins.envs.libero_adapter import check_suite
+
+    assert check_suite("goal") == "goal" and check_suite("libero_10") == "long"
+    with pytest.raises(EnvError, match=r"unknown suite 'sptial'; did you mean 'spatial'\?"):
+        check_suite("sptial")
+    with pytest.raises(EnvError, match=r"did you mean 'long'\?"):
+        check_suite("libero_11")
+
+
+def test_reset_loads_the_initial_state_it_is_given(monkeypatch):
+    from sa_moe.plugins.envs.libero_adapter import libero_task
+    from tests.robustness import fake_libero
+
+    fake_libero.install(monkeypatch)
+    info = libero_task("libero_goal", 3)
+    assert (info.suite, info.name, info.init_states, info.max_steps) == (
+        "goal", "libero_goal_task_3", 50, 300)  # fmt: skip
+    env = LiberoEnv(suite="goal", task=3, image_size=8)
+    assert env.instruction == info.language
+    _, info0 = env.reset(seed=57)  # the seed picks state 57 % 50
+    _, info1 = env.reset(seed=57, options={"init_state": 4})
+    assert (info0["init_state"], info1["init_state"]) == (7, 4)
+    assert [s for _, s in fake_libero.LOADED] == [7, 4]
+    with pytest.raises(EnvError, match=r"init_state 50 out of range for goal/libero_goal_task_3"):
+        env.reset(seed=0, options={"init_state": 50})
+    env.close()
