@@ -5,6 +5,7 @@
     sa-moe describe -m experiment=ellsa,ellsa_sva  Hydra multirun (any launcher, e.g. submitit)
     sa-moe config experiment=ellsa_sva             print the composed config (YAML)
     sa-moe run experiment=ellsa env=tabletop       a duplex session against a simulator
+    sa-moe serve experiment=ellsa env=tabletop     the live demo in the browser (serve.port=8765)
     sa-moe data generate task=asr episodes=50 out=DIR   task episodes as a LeRobot v3.0 dataset
     sa-moe data describe DIR | sa-moe data import PATH out=DIR
     sa-moe eval experiment=ellsa episodes=10 out=DIR   the paper's metrics on test episodes
@@ -228,6 +229,13 @@ def run(cfg: DictConfig) -> None:
     run_command(cfg, _console())
 
 
+def serve(cfg: DictConfig) -> None:
+    """``sa-moe serve experiment=ellsa env=tabletop``: the live full-duplex demo in the browser."""
+    from sa_moe.commands.serve import serve_command
+
+    serve_command(cfg, _console())
+
+
 def data(cfg: DictConfig) -> None:
     """``sa-moe data generate|describe|import``: episode datasets."""
     from sa_moe.commands.data import DATA_COMMANDS
@@ -288,6 +296,7 @@ COMMANDS: dict[str, Callable[[DictConfig], None]] = {
     "describe": describe,
     "config": show_config,
     "run": run,
+    "serve": serve,
     "data": data,
     "train": train,
     "export": export,

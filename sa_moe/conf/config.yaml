@@ -155,6 +155,23 @@ pipeline:
   eval_tasks: null         # null: every task of `env` and the speech-only ones
   progress: true
 
+# sa-moe serve (sa_moe/serve, docs/serve.md): the live demo in the browser; the model runs with the
+# run.* settings above (backend, task, temperature, image_size, context_blocks, threads, ...)
+serve:
+  host: 127.0.0.1          # loopback only; another address needs serve.allow_remote=true and a token
+  port: 8765
+  allow_remote: false      # say yes to a non-local bind (then a token is required)
+  token: null              # access token (else $SA_MOE_SERVE_TOKEN; a non-local bind generates one)
+  origins: []              # more page origins the WebSocket accepts: [https://demo.example.org]
+  max_sessions: auto       # visitors at once (auto: what these cores hold in real time); beyond: busy
+  asr: null                # DIR: the ASR checkpoint (as eval.asr_judge) that writes the mic's heard words
+  grace_s: 0.3             # a block's mic samples may arrive this late; then silence fills (counted)
+  max_lag_s: 2.0           # further behind the wall clock: skip blocks and say so on the page
+  max_episode_seconds: 600 # an episode ends at this length (its record lives in memory)
+  max_audio_seconds: 2.0   # audio per WebSocket frame at most
+  max_messages_per_second: 20
+  max_saves: 20            # saved episodes per visitor (out/episodes/); 0: no saving
+
 hydra:
   job:
     chdir: false

@@ -1,0 +1,132 @@
+import json
+
+import numpy as np
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from sa_moe.serve import protocol as P
+from sa_moe.serve.pacing import MicInput, TypedSpeech
+from sa_moe.serve.settings import ServeConfigError, serve_settings
+
+from .conftest import bye, connect, receive_until
+
+
+def test_a_second_visitor_gets_busy_and_the_first_keeps_going(client):
+    with connect(client) as first:
+        assert json.loads(first.receive_text())["type"] == "ready"
+        with connect(client) as second:
+            busy = json.loads(second.receive_text())
+            assert busy["type"] == "busy" and "busy" in busy["message"]
+            with pytest.raises(WebSocketDisconnect) as closed:
+                second.receive_text()
+            assert closed.value.code == P.CLOSE_BUSY
+        page = client.get("/", headers={"host": "127.0.0.1:8765"})
+        assert page.status_code == 503 and "busy" in page.text
+        first.send_text(json.dumps({"type": "start", "mic": False, "task": 0, "seed": 0}))
+        assert receive_until(first, lambda m: isinstance(m, dict) and m["type"] == "episode")
+        bye(first)
+    assert client.get("/", headers={"host": "127.0.0.1:8765"}).status_code == 200
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "not json",
+        json.dumps({"type": "rm -rf"}),
+        json.dumps({"type": "reset", "task": 10**6}),
+        json.dumps({"type": "start", "mic": "yes"}),
+        b"\x00\x01\x02",
+    ],  # fmt: skip
+)
+def test_a_malformed_message_closes_that_connection_only(client, bad):
+    with connect(client) as ws:
+        ws.receive_text()
+        if isinstance(bad, bytes):
+            ws.send_text(json.dumps({"type": "start", "mic": True}))
+            ws.send_bytes(bad)
+        else:
+            ws.send_text(bad)
+        got = receive_until(ws, lambda m: isinstance(m, dict) and m.get("type") == "<closed>")
+        err = next(m for m in got if isinstance(m, dict) and m["type"] == "error")
+        assert err["fatal"] and got[-1]["code"] in (P.CLOSE_MALFORMED, P.CLOSE_POLICY)
+    with connect(client) as ws:  # the server goes on serving the next visitor
+        assert json.loads(ws.receive_text())["type"] == "ready"
+        bye(ws)
+
+
+def test_oversized_and_too_many_messages_are_refused(client):
+    with connect(client) as ws:
+        ws.receive_text()
+        ws.send_text(json.dumps({"type": "start", "mic": True}))
+        ws.send_bytes(P.encode_audio(0, np.zeros(5 * 16000, np.float32)))  # 5 s in one frame
+        got = receive_until(ws, lambda m: isinstance(m, dict) and m.get("type") == "<closed>")
+        assert got[-1]["code"] == P.CLOSE_POLICY
+    with connect(client) as ws:
+        ws.receive_text()
+        ws.send_text(json.dumps({"type": "text", "text": "x" * 500}))
+        got = receive_until(ws, lambda m: isinstance(m, dict) and m.get("type") == "<closed>")
+        assert got[-1]["code"] == P.CLOSE_POLICY
+
+
+def test_a_foreign_origin_or_host_is_refused(client):
+    for kw in ({"origin": "http://evil.example"}, {"host": "evil.example:8765",
+                                                  "origin": "http://evil.example:8765"}):  # fmt: skip
+        with pytest.raises(WebSocketDisconnect) as refused, connect(client, **kw) as ws:
+            ws.receive_text()
+        assert refused.value.code == P.CLOSE_POLICY
+    assert client.get("/", headers={"host": "evil.example:8765"}).status_code == 400
+
+
+def test_a_non_local_bind_needs_the_flag_and_a_token(demo):
+    with pytest.raises(ServeConfigError, match="allow_remote"):
+        serve_settings({"host": "0.0.0.0", "port": 8765}, environ={})
+    s = serve_settings({"host": "0.0.0.0", "port": 8765, "allow_remote": True}, environ={})
+    assert s.token and s.token_generated and f"token={s.token}" in s.url()
+    with pytest.raises(ServeConfigError, match="16 printable"):
+        serve_settings({"host": "0.0.0.0", "allow_remote": True, "token": "short", "port": 1})
+    from starlette.testclient import TestClient
+
+    from sa_moe.serve.app import create_app
+
+    local = demo.settings
+    demo.settings = s
+    try:
+        with TestClient(create_app(demo), base_url="http://10.1.2.3:8765") as c:
+            host = {"host": "10.1.2.3:8765"}
+            assert c.get("/", headers=host).status_code == 401
+            assert c.get(f"/?token={s.token}", headers=host).status_code == 200
+            origin = "http://10.1.2.3:8765"
+            with (
+                pytest.raises(WebSocketDisconnect),
+                connect(c, host=host["host"], origin=origin) as ws,
+            ):
+                ws.receive_text()
+            with connect(c, host=host["host"], origin=origin, path=f"/ws?token={s.token}") as ws:
+                assert json.loads(ws.receive_text())["type"] == "ready"
+                bye(ws)
+    finally:
+        demo.settings = local
+
+
+def test_mic_input_fills_missing_and_counts_late_audio():
+    mic = MicInput(block_n=100, max_ahead=2)
+    mic.add(0, np.ones(60, np.float32), now=1.0)
+    assert not mic.ready(0)
+    chunk, filled, done = mic.take(0)  # the deadline: 40 samples never came
+    assert filled == 40 and done is None and chunk[:60].all() and not chunk[60:].any()
+    mic.add(60, np.ones(40, np.float32), now=2.0)  # they arrive late: dropped, counted
+    mic.add(100, np.ones(100, np.float32), now=2.0)
+    assert mic.ready(1) and mic.take(1)[1:] == (0, 2.0)
+    mic.add(500, np.ones(10, np.float32), now=3.0)  # blocks ahead: dropped
+    c = mic.counts
+    assert (c.late, c.filled, c.filled_blocks, c.ahead, c.received) == (40, 40, 1, 10, 210)
+
+
+def test_typed_speech_is_queued_after_what_is_already_spoken():
+    typed = TypedSpeech(block_n=10)
+    assert typed.add(np.ones(15, np.float32), "one", now_sample=5) == 5
+    assert typed.add(np.ones(5, np.float32), "two", now_sample=0) == 20
+    a, started = typed.take(0)
+    assert a.sum() == 5 and started == [(0, 2, "one")]
+    b, started = typed.take(2)
+    assert b.sum() == 5 and started == [(2, 3, "two")]
