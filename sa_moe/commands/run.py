@@ -9,6 +9,7 @@ import os
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 from rich.console import Console
@@ -87,6 +88,24 @@ def _out_dir(cfg: DictConfig) -> Path:
     return out
 
 
+def run_session(system: Any, cfg: DictConfig, context_blocks: int | None) -> DuplexSession:
+    """The ``DuplexSession`` of ``cfg.run`` over a built system (``sa-moe run``, ``sa-moe serve``);
+    unfed segments hold their fill silently (the caller says so once)."""
+    run = cfg.run
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return DuplexSession(
+            system,
+            backend=run.backend,
+            task=run.task,
+            temperature=float(run.temperature),
+            seed=int(cfg.seed),
+            max_action_tokens=int(run.max_action_tokens),
+            speech_output=system.speech_output,
+            context_blocks=context_blocks,
+        )
+
+
 def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     """Build the experiment, run one episode, write episode.json / timeline.png / front.gif."""
     from sa_moe.checkpoints import build_with_checkpoint, resolve_checkpoint
@@ -117,18 +136,7 @@ def run_command(cfg: DictConfig, console: Console | None = None) -> dict:
     system = build_with_checkpoint(cfg, ckpt, say=say)
     env = system.env
     script = script_from_config(run, env.instruction)
-    with warnings.catch_warnings():  # unfed segments: told below, once, as a notice
-        warnings.simplefilter("ignore")
-        session = DuplexSession(
-            system,
-            backend=run.backend,
-            task=run.task,
-            temperature=float(run.temperature),
-            seed=int(cfg.seed),
-            max_action_tokens=int(run.max_action_tokens),
-            speech_output=system.speech_output,
-            context_blocks=context_blocks,
-        )
+    session = run_session(system, cfg, context_blocks)
     for name in session.unfed:
         seg = session.layout.segment(name)
         console.print(

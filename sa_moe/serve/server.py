@@ -13,7 +13,6 @@ from __future__ import annotations
 import itertools
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -134,22 +133,11 @@ class DemoServer:
         self, index: int, thread: ThreadPoolExecutor, say: Callable[[str], None] | None
     ) -> Slot:
         from sa_moe.checkpoints import build_with_checkpoint
-        from sa_moe.runtime.session import DuplexSession
+        from sa_moe.commands.run import run_session
 
         cfg, run = self.cfg, self.cfg.run
         system = build_with_checkpoint(cfg, self.ref, say=say)
-        with warnings.catch_warnings():  # unfed segments hold their fill (sa-moe run says so)
-            warnings.simplefilter("ignore")
-            session = DuplexSession(
-                system,
-                backend=run.backend,
-                task=run.task,
-                temperature=float(run.temperature),
-                seed=int(cfg.seed),
-                max_action_tokens=int(run.max_action_tokens),
-                speech_output=system.speech_output,
-                context_blocks=self.context_blocks,
-            )
+        session = run_session(system, cfg, self.context_blocks)
         env = system.env
         steps = max(1, round(float(env.control_hz) / float(run.actions_per_second)))
         blocks = int(self.settings.max_episode_seconds / float(system.layout.block_seconds))
