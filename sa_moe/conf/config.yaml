@@ -98,6 +98,7 @@ train:
   trust_dcp: false       # load a distributed (DCP, pickled metadata) checkpoint from outside out
   tensorboard: false     # also log every metrics line to out/tensorboard (pip install 'sa-moe[tensorboard]')
   expert: null           # stage 1: speech | action trains that expert alone (builds speech_alone / action_alone)
+  history: mask          # mask: every block trained as deployed (windows in the attention mask) | drop: shorter sequences, last blocks only
 
 # sa-moe run: a duplex session against `env` driven by a spoken script
 run:

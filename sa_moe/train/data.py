@@ -73,11 +73,13 @@ def kept_rng() -> Iterator[None]:
         torch.set_rng_state(cpu)
 
 
-def training_builder(system: System, mode: str | None = None) -> Any:
-    """The ``SequenceBuilder`` training uses: every row kept, each block's history windows in
-    its attention mask (``mask_history``), so one forward trains every block exactly as the
-    incremental session sees it."""
-    return system.sequence_builder(mode=mode, mask_history=True)
+def training_builder(system: System, mode: str | None = None, history: str = "mask") -> Any:
+    """The ``SequenceBuilder`` training uses. ``history="mask"`` (``train.history``, the default):
+    every row kept, each block's history windows in its attention mask (``mask_history``), so one
+    forward trains every block exactly as the incremental session sees it; ``"drop"``: the rows
+    outside the last block's windows are dropped (shorter, but only the last blocks' images and
+    actions are in the sequence)."""
+    return system.sequence_builder(mode=mode, mask_history=history == "mask")
 
 
 class EpisodeSet:
@@ -100,9 +102,11 @@ class EpisodeSet:
         keep: int = 256,
         notice: Any = None,
         build_cache: bool = True,
+        history: str = "mask",
     ) -> None:
         from sa_moe.data.lerobot import LeRobotDataset
 
+        self.history = history
         self.system = system
         self.roots = [Path(r) for r in roots]
         self.keep = max(1, int(keep))
@@ -161,7 +165,7 @@ class EpisodeSet:
     def _index(self, dataset: int, index: int, task: str) -> None:
         ex = self._convert(dataset, index)
         mode = str(ex.meta["mode"])
-        batch = training_builder(self.system, mode).build(ex.timeline)
+        batch = training_builder(self.system, mode, self.history).build(ex.timeline)
         rows = int(batch.attention_mask.sum())
         targets = int((batch.labels != -100).sum())
         self.refs.append(EpisodeRef(dataset, index, task, mode, rows, targets))

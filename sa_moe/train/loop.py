@@ -381,6 +381,7 @@ class Trainer:
             cache=cache,
             notice=self.notice,
             build_cache=self.is_main,
+            history=self.recipe.history,
         )
         if self.data.dropped:
             self.notice(f"episodes of tasks not in train.tasks are skipped: {self.data.dropped}")
@@ -397,6 +398,7 @@ class Trainer:
                 cache=cache,
                 notice=self.notice,
                 build_cache=self.is_main,
+                history=self.recipe.history,
             )
             if val_roots
             else None
@@ -478,7 +480,8 @@ class Trainer:
         exs = [data.example(i) for i in items]
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.autocast):
             timelines = [ex.encode(self.system) for ex in exs]
-            batch = training_builder(self.system, mode).build(timelines).to(self.device)
+            builder = training_builder(self.system, mode, self.recipe.history)
+            batch = builder.build(timelines).to(self.device)
             out = self.system.model(**batch.model_inputs(), return_logits=False)
             loss, parts = sequence_losses(
                 self.system.model, out, batch.labels, [r.task for r in refs]

@@ -88,6 +88,7 @@ DEFAULTS: dict[str, Any] = {
     "max_grad_norm": 1.0,
     "precision": "fp32",
     "bucket_batches": 8,
+    "history": "mask",
 }
 
 
@@ -173,6 +174,7 @@ class Recipe:
     threads: int | str
     strategy: str = "auto"
     trust_dcp: bool = False
+    history: str = "mask"
     stage: int | None = None
     expert: str | None = None
     mel_weight: float = 1.0
@@ -349,8 +351,26 @@ class Recipe:
             expert=expert,
             mel_weight=mel_weight,
             tensorboard=bool(t["tensorboard"]),
+            history=_history(t["history"]),
             raw=t,
         )
+
+
+#: ``train.history``: how a training batch applies the layout's history windows
+HISTORIES = ("mask", "drop")
+
+
+def _history(value: Any) -> str:
+    """``mask``: every row kept, each block's windows in the attention mask (every block trained
+    as the incremental session sees it); ``drop``: rows outside the last block's windows dropped
+    (shorter sequences; only the last blocks' windowed segments are trained)."""
+    h = str(value)
+    if h not in HISTORIES:
+        raise TrainConfigError(
+            f"train.history={value!r}; choose train.history=mask (every block as deployed) or "
+            "train.history=drop (shorter sequences, the last blocks' images and actions only)"
+        )
+    return h
 
 
 def _plain(node: Any) -> Any:

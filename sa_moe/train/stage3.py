@@ -135,6 +135,7 @@ def speech_example(
     targets: AnswerTargets,
     cache: Any = None,
     key: int | None = None,
+    history: str = "mask",
 ) -> SpeechExample:
     """The stage-3 data of ``episode`` (see the module docstring); episodes with no answer give
     an example with no chunks."""
@@ -146,7 +147,7 @@ def speech_example(
     layout = system.layout_for(mode)
     timeline = ex.encode(system)
     device = next(system.model.parameters()).device
-    batch = training_builder(system, mode).build([timeline]).to(device)
+    batch = training_builder(system, mode, history).build([timeline]).to(device)
     was = system.model.training
     system.model.eval()
     try:
@@ -427,6 +428,7 @@ class Stage3Trainer(Trainer):
                     self.targets,
                     cache=cache,
                     key=ref.index if cache is not None else None,
+                    history=self.recipe.history,
                 )
         return self._speech[key]
 

@@ -493,3 +493,24 @@ def test_history_mask_trains_every_block_as_the_incremental_session_sees_it(name
             loose_batch, sysm.model(**loose_batch.model_inputs(), return_logits=False)
         )
         assert max(float((loose[p] - full[p]).abs().max()) for p in full) > 1e-3
+
+
+def test_train_history_drop_trains_only_the_last_blocks_windowed_segments() -> None:
+    """``train.history=drop`` (the shorter sequence) keeps the action targets of the last two
+    blocks only; ``mask`` keeps every block's, on every row of the episode."""
+    from sa_moe.train.data import training_builder
+
+    sysm = system("ellsa")
+    _, tl = tabletop("ellsa")
+    masked = training_builder(sysm, None, "mask").build(tl)
+    dropped = training_builder(sysm, None, "drop").build(tl)
+    assert dropped.attn_mask is None and masked.attn_mask is not None
+    tag = sysm.layout.tag("action_out")
+
+    def action_targets(b) -> set[int]:
+        on = (b.segment_ids[0] == tag) & (b.labels[0] != -100)
+        return set(b.block_ids[0][on].tolist())
+
+    assert action_targets(masked) == set(range(tl.num_blocks))
+    assert action_targets(dropped) == {tl.num_blocks - 2, tl.num_blocks - 1}
+    assert masked.length > dropped.length

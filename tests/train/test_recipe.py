@@ -72,6 +72,7 @@ def _recipe(base: dict, **train) -> Recipe:
         ({"tasks": {"asr": -1}}, r"task 'asr' has weight -1"),
         ({"tasks": {"asr": 0}}, r"leaves no task with a weight > 0"),
         ({"max_steps": "ten"}, r"train.max_steps='ten' is not an integer"),
+        ({"history": "window"}, r"train.history='window'; choose train.history=mask"),
     ],
 )
 def test_bad_settings_are_refused_by_name(tiny_train, train: dict, match: str) -> None:
