@@ -23,7 +23,7 @@ def test_sa_moe_run_on_the_embedded_default(tmp_path):
     assert rec.script[1].text == "What are you holding?" and rec.blocks[1].heard
     data = json.loads((tmp_path / "episode.json").read_text())
     assert data["latency"]["realtime_factor_p90"] > 0
-    assert data["format"] == "sa-moe.episode/1" and data["experiment"] == "ellsa"
+    assert data["format"] == "sa-moe.run-episode/1" and data["experiment"] == "ellsa"
     assert (data["suite"], data["seed"]) == ("spatial", 0)
     assert "ellsa-tiny" in data["checkpoint"]  # checkpoint=auto: the shipped trained default
     assert (tmp_path / "timeline.png").stat().st_size > 1000

@@ -147,9 +147,8 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
     params = OmegaConf.to_container(ev.params) if ev.get("params") else {}
     if not isinstance(params, dict):
         raise EvalError(f"eval.params={params!r} must map task -> parameters")
-    explicit = {str(k): dict(v or {}) for k, v in params.items()}
     data_params = cfg.get("data", {}).get("params") if cfg.get("data") is not None else None
-    if not params and data_params:
+    if ev.get("params") is None and data_params:  # eval.params={} plays the tasks' defaults
         # the scenes a model was trained on (data.params, the same node shape): a pipeline or a
         # user passes the training command's overrides, and the evaluation plays those scenes
         data_params = OmegaConf.to_container(data_params)
@@ -158,6 +157,7 @@ def plan_from_config(cfg: DictConfig, console: Console) -> Any:
         params = {k: v for k, v in data_params.items() if k in tasks}
         if params:
             console.print(f"notice: the tasks' parameters come from data.params: {params}")
+    explicit = {str(k): dict(v or {}) for k, v in params.items()}  # env.suite does not override
     env_options = None
     if env in ("libero", "calvin"):
         params, env_options = _adapter_params(cfg, env, tasks, params, explicit)

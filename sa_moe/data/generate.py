@@ -158,12 +158,22 @@ def _check_env(plan: Plan) -> None:
 
     if plan.env is None:
         return
+    from sa_moe.tasks.manipulation import ADAPTER_ENVS
+
     for name in plan.counts:
         envs = getattr(lookup("tasks", name), "envs", ())
-        if envs and plan.env not in envs:
+        if envs and plan.env in ADAPTER_ENVS:
             raise GenerateError(
-                f"task {name!r} runs on {', '.join(envs)}, not env={plan.env}; generate it with "
-                f"env={envs[0]} into another out"
+                f"task {name!r}: env={plan.env} (the real benchmark's adapter) has no scripted "
+                "demonstrator to record episodes with; generate on env=tabletop (LIBERO-like) or "
+                "env=playtable (CALVIN-like), or import the benchmark's own demonstrations: "
+                "sa-moe data import PATH out=DIR"
+            )
+        made = [e for e in envs if e not in ADAPTER_ENVS]  # where a demonstrator records it
+        if envs and plan.env not in made:
+            raise GenerateError(
+                f"task {name!r} runs on {', '.join(made)}, not env={plan.env}; generate it with "
+                f"env={made[0]} into another out"
             )
 
 

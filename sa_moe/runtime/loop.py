@@ -31,8 +31,9 @@ from .session import BlockInput, DuplexSession
 SAMPLE_RATE = 16000
 
 
-#: the version of ``episode.json`` (CONVENTIONS "Files"; ``sa_moe.eval.records.FORMAT`` too)
-EPISODE_FORMAT = "sa-moe.episode/1"
+#: the version of ``sa-moe run``'s / ``sa-moe serve``'s ``episode.json`` (CONVENTIONS "Files"):
+#: the runtime's per-block record, not the evaluation record (``sa-moe.episode/1``)
+EPISODE_FORMAT = "sa-moe.run-episode/1"
 
 
 @dataclass
@@ -87,7 +88,7 @@ class EpisodeRecord:
     audio: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def to_json(self) -> str:
-        """``episode.json`` (``sa-moe.episode/1``, the format ``sa-moe eval`` records use)."""
+        """``episode.json`` (``sa-moe.run-episode/1``)."""
         out = asdict(replace(self, audio={}))
         out.pop("audio")
         return json.dumps({"format": EPISODE_FORMAT, **out}, indent=2)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import secrets
 import time
 from importlib import resources
@@ -49,6 +50,8 @@ HEADERS = {
 }
 MAX_SEED = 49  # the tabletop's fixed initial states (LIBERO's 50)
 FIRST_AUDIO_WAIT_S = 3.0  # a mic stream that sends nothing for so long is paced from `start`
+#: typed speech queued ahead of the stream at most [blocks] (each message is synthesized once)
+MAX_TYPED_BLOCKS = 30
 
 
 def _static_dir() -> str:
@@ -274,6 +277,12 @@ class Visitor:
                 await self.send_json({"type": "error", "message": "the episode ended: reset",
                                       "fatal": False})  # fmt: skip
                 return
+            queued = self.typed.end - self.stream_block * self.block_n if self.typed.end else 0
+            if queued > MAX_TYPED_BLOCKS * self.block_n:  # one visitor cannot queue minutes
+                await self.send_json({"type": "error", "fatal": False, "message":
+                                      f"typed speech is {queued / self.block_n:.0f} blocks ahead; "
+                                      "wait until it has been spoken"})  # fmt: skip
+                return
             voice = self.slot.system.voice
             wave = await asyncio.to_thread(voice.synthesize, msg["text"], seed=self.live.seed)
             self.typed.add(wave, msg["text"], self.stream_block * self.block_n)
@@ -326,7 +335,7 @@ class Visitor:
                 continue
             lag = time.perf_counter() - deadline
             if lag > s.max_lag_s:  # behind the wall clock: skip to now and say so
-                n = int(lag // self.block_s)
+                n = max(1, math.ceil(lag / self.block_s))  # never 0: the loop must move on
                 if self.mic:
                     for j in range(n):
                         self.mic_in.skip(K + j)

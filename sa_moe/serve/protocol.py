@@ -98,8 +98,8 @@ def parse_control(text: str, n_tasks: int, max_seed: int) -> dict[str, Any]:
         raise ProtocolError(f"control message over {MAX_TEXT_BYTES} bytes", CLOSE_POLICY)
     try:
         msg = json.loads(text)
-    except ValueError:
-        raise ProtocolError("control message is not JSON") from None
+    except (ValueError, RecursionError):  # RecursionError: nesting deeper than the parser goes
+        raise ProtocolError("control message is not JSON (or nested too deeply)") from None
     if not isinstance(msg, dict) or msg.get("type") not in CLIENT_TYPES:
         kind = msg.get("type") if isinstance(msg, dict) else type(msg).__name__
         raise ProtocolError(f"control message type {kind!r}; known: {', '.join(CLIENT_TYPES)}")

@@ -165,7 +165,10 @@ class EpisodeSet:
     def _index(self, dataset: int, index: int, task: str) -> None:
         ex = self._convert(dataset, index)
         mode = str(ex.meta["mode"])
-        batch = training_builder(self.system, mode, self.history).build(ex.timeline)
+        # the counts only: with history=mask they are those of the whole stream (no [T, T] mask)
+        keep_all = self.history == "mask"
+        builder = self.system.sequence_builder(mode=mode, apply_history=not keep_all)
+        batch = builder.build(ex.timeline)
         rows = int(batch.attention_mask.sum())
         targets = int((batch.labels != -100).sum())
         self.refs.append(EpisodeRef(dataset, index, task, mode, rows, targets))

@@ -110,4 +110,9 @@ def test_cli_generate_and_describe(tmp_path, capsys):
     assert main(["data", "generate", "task=calvin_chain", "episodes=1", f"out={tmp_path}/c"]) == 1
     err = capsys.readouterr().err
     assert "runs on playtable, not env=tabletop" in err
+    assert main(["data", "generate", "task=speech_manipulation", "env=libero", "episodes=1",
+                 f"out={tmp_path}/l"]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "env=libero (the real benchmark's adapter) has no scripted demonstrator" in err
+    assert "sa-moe data import" in err and not (tmp_path / "l" / "plan.json").exists()
     assert main(["data", "frobnicate"]) == 2

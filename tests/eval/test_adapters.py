@@ -158,7 +158,11 @@ def test_calvin_noop_chain_and_single_task_through_the_adapter(calvin, tmp_path)
 
 
 def test_refusals_come_before_any_work(tmp_path, monkeypatch):
-    with pytest.raises(EvalError) as err:  # the real LIBERO is not installed here
+    import sys
+
+    for name in ("libero", "libero.libero", "calvin_env", "calvin_agent", "calvin_models"):
+        monkeypatch.setitem(sys.modules, name, None)  # absent, even where they are installed
+    with pytest.raises(EvalError) as err:  # the real LIBERO is not importable
         D.check_plan(plan(["speech_manipulation"], "noop"))
     line = str(err.value)
     assert "\n" not in line and "env=libero needs the real LIBERO" in line

@@ -66,7 +66,7 @@ def chromium(tmp_path, wav=None):
     opts.binary_location = CHROMIUM
     for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                 "--no-first-run", "--disable-background-networking", "--disable-component-update",
-                "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
+                "--disable-sync", "--disable-dev-shm-usage", f"--user-data-dir={tmp_path / 'profile'}",
                 "--autoplay-policy=no-user-gesture-required", "--window-size=1280,1000",
                 "--use-fake-ui-for-media-stream", "--use-fake-device-for-media-stream"):  # fmt: skip
         opts.add_argument(arg)
@@ -112,7 +112,8 @@ def test_speak_hear_and_watch_in_the_browser(live_url, mic_wav, tmp_path):
         img = driver.find_element("id", "front").get_attribute("src")
         assert img.startswith("blob:")
         s = state(driver)
-        assert s["answerMs"] and max(s["answerMs"]) < 2000 and not s["errors"]
+        # answered every block (the latencies themselves: benchmarks/serve.py)
+        assert s["answerMs"] and max(s["answerMs"]) < 10_000 and not s["errors"]
         if os.environ.get("SA_MOE_SCREENSHOT") == "1":
             time.sleep(2)
             SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)

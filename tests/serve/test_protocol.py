@@ -31,7 +31,8 @@ def test_audio_blocks_in_words_frames_and_voice_out(client, demo, speech):
         assert blocks[-1]["audio_in"]["received"] == n * 16000
         assert blocks[-1]["audio_in"]["late"] == 0
         assert "<speech>" in blocks[0]["heard"] and blocks[-1]["heard"] == []
-        assert all(b["answer_ms"] < 1000 and b["latency_ms"]["prefill"] > 0 for b in blocks)
+        # each block answered (how fast: benchmarks/serve.py, not a timed test)
+        assert all(0 < b["answer_ms"] < 10_000 and b["latency_ms"]["prefill"] > 0 for b in blocks)
         frames = [m for m in got if isinstance(m, bytes)]
         front = [f for f in frames if f[0] == P.KIND_FRONT]
         assert len(front) == n and front[0][5:7] == b"\xff\xd8"  # a JPEG per block
