@@ -145,7 +145,7 @@ def create_app(server: DemoServer) -> Starlette:
             await ws.close(code=P.CLOSE_BUSY, reason="busy")
             return
         try:
-            await Visitor(server, slot, ws, server.visitors).run()
+            await Visitor(server, slot, ws, slot.visitor).run()
         finally:
             server.release(slot)
 
@@ -269,6 +269,8 @@ class Visitor:
             self.stream_block = 0  # blocks of wall-clock stream played (over resets)
             self.spans: list[tuple[int, int, str]] = []  # typed words: (first, end) episode blocks
             await self.reset_episode(msg["task"], msg["seed"])
+            if not self.mic:  # the clock starts once the episode is there (a build is not lag)
+                self.t0 = time.perf_counter()
             self.wake.set()
         elif not self.started:
             raise P.ProtocolError(f"{kind!r} before 'start'")
@@ -316,6 +318,8 @@ class Visitor:
                 req = self.requests.pop(0)
                 if req["type"] == "reset":
                     await self.reset_episode(req["task"], req["seed"])
+                    if not self.mic:  # re-anchor: the reset's build time is not lag
+                        self.t0 = time.perf_counter() - self.stream_block * self.block_s
                 else:
                     await self.save()
             K = self.stream_block

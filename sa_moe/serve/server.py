@@ -66,6 +66,7 @@ class Slot:
         self.system, self.session, self.live, self.index = system, session, live, index
         self.thread = thread
         self.choice: TaskChoice | None = None
+        self.visitor = 0  # the number of the visitor it serves (taken under the server's lock)
 
 
 class DemoServer:
@@ -153,6 +154,7 @@ class DemoServer:
             if len(self.busy) >= self.settings.max_sessions:
                 return None
             self.visitors += 1
+            number = self.visitors
             slot = self.free.pop() if self.free else None
             index = slot.index if slot is not None else next(self._ids)
             self.busy.add(index)
@@ -163,6 +165,7 @@ class DemoServer:
                 with self.lock:
                     self.busy.discard(index)
                 raise
+        slot.visitor = number
         return slot
 
     def release(self, slot: Slot) -> None:
