@@ -107,11 +107,13 @@ speech_output:
   weights: null
   _refs_:
     tokenizer: tokenizers.text
-out: /work/runs/pipe-goal/stage3
+out: /work/runs/pipe-mask/stage3
 checkpoint: auto
 task: null
 split: null
 episodes: null
+seed_offset: null
+tasks: null
 data:
   command: null
   path: null
@@ -135,13 +137,13 @@ data:
   out_of_range: refuse
 train:
   data:
-  - /work/runs/pipe-goal/data/train
+  - /work/runs/pipe-mask/data/train
   val_data:
-  - /work/runs/pipe-goal/data/validation
+  - /work/runs/pipe-mask/data/validation
   episodes: 8
   val_episodes: 4
   cache: auto
-  init: /work/runs/pipe-goal/stage2
+  init: /work/runs/pipe-mask/stage2
   resume: auto
   log_every: 1
   save_every: 500

@@ -1,9 +1,9 @@
-# sa-moe export of /work/runs/pipe-goal/stage3/checkpoints/300 (experiment ellsa, size tiny, step 300)
+# sa-moe export of /work/runs/pipe-mask/stage3/checkpoints/300 (experiment ellsa, size tiny, step 300)
 # The whole export (experts, adapter, encoder), at the size it was trained at:
-#   sa-moe run experiment=ellsa size=tiny checkpoint=/work/runs/pipe-goal/export
+#   sa-moe run experiment=ellsa size=tiny checkpoint=/work/runs/pipe-mask/export
 # Each expert alone is a local save_pretrained checkpoint: at size=paper these paths
 # load them (the parts above still come from checkpoint=DIR):
-#   sa-moe run experiment=ellsa size=paper paths.speech_llm=/work/runs/pipe-goal/export/experts/speech paths.univla_libero=/work/runs/pipe-goal/export/experts/action
+#   sa-moe run experiment=ellsa size=paper paths.speech_llm=/work/runs/pipe-mask/export/experts/speech paths.univla_libero=/work/runs/pipe-mask/export/experts/action
 paths:
-  speech_llm: "/work/runs/pipe-goal/export/experts/speech"
-  univla_libero: "/work/runs/pipe-goal/export/experts/action"
+  speech_llm: "/work/runs/pipe-mask/export/experts/speech"
+  univla_libero: "/work/runs/pipe-mask/export/experts/action"
