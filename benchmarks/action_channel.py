@@ -1,9 +1,10 @@
 """The ceiling the action channel puts on imitation: demonstrations replayed open loop.
 
 Each speech-manipulation episode of a suite (generated here, seeded) is replayed in its own scene
-three ways: the recorded 20 Hz actions (the demonstrator: 100% by construction); the chunks the
+four ways: the recorded 20 Hz actions (the demonstrator: 100% by construction); the chunks the
 model is trained on (``resample``: 10 frames per 1 s block, the mean of each pair of steps'
-deltas and the last gripper, each held 2 steps, as the runtime plays them); and those chunks
+deltas and the last gripper, each held 2 steps, as the runtime plays them); those chunks through
+the action normaliser only (its clip to the fitted 1%/99% quantiles); and those chunks
 through the FAST tokenizer and back (``target`` -> ``decode``: exactly what a perfect model's ids
 would execute). A perfect imitator of the token targets succeeds at most as often as the last.
 
@@ -50,7 +51,7 @@ def main() -> None:
     system = experiment("ellsa", parts=("tokenizers", "encoders", "modalities", "layout", "voice"))
     task = make_task("speech_manipulation", system.voice, env="tabletop", suites=[args.suite])
     names = {s: [t.name for t in TASKS[s]] for s in TASKS}
-    rates: dict[str, list[bool]] = {"recorded": [], "resampled": [], "tokens": []}
+    rates: dict[str, list[bool]] = {"recorded": [], "resampled": [], "clipped": [], "tokens": []}
     for i in range(args.episodes):
         ep = task.episode(1_000_000 + i, "train")
         plan = plan_episode(ep, system)
@@ -77,6 +78,10 @@ def main() -> None:
                     acts = np.asarray(chunks[k])
                     if mode == "tokens":
                         acts = np.asarray(mod.decode(seg, list(mod.target(seg, acts))).actions)
+                    elif mode == "clipped":  # the normaliser's quantile clip only, no FAST
+                        norm = mod.normalizer
+                        arm = norm.unnormalize(norm.normalize(acts))
+                        acts = np.concatenate([arm[:, :6], acts[:, 6:]], axis=1)
                     ok = replay(env, acts, per_frame) or ok
                     gripper = float(acts[-1, 6])
                 rates[mode].append(ok)
