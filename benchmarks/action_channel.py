@@ -8,7 +8,7 @@ the action normaliser only (its clip to the fitted 1%/99% quantiles); and those 
 through the FAST tokenizer and back (``target`` -> ``decode``: exactly what a perfect model's ids
 would execute). A perfect imitator of the token targets succeeds at most as often as the last.
 
-    .venv/bin/python benchmarks/action_channel.py [--suite goal] [--episodes 20]
+    .venv/bin/python benchmarks/action_channel.py [--suite goal] [--episodes 20] [--fast DIR]
 
 Last line: ``tokens_success_ratio: <tokens / recorded>``.
 """
@@ -46,6 +46,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--suite", default="goal")
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--fast", default=None, help="another FAST tokenizer directory to try")
     args = p.parse_args()
 
     system = experiment("ellsa", parts=("tokenizers", "encoders", "modalities", "layout", "voice"))
@@ -56,6 +57,10 @@ def main() -> None:
         ep = task.episode(1_000_000 + i, "train")
         plan = plan_episode(ep, system)
         (seg, mod, src, _) = plan.series[0]
+        if args.fast and i == 0:
+            from sa_moe.plugins.action import FastActionTokenizer
+
+            mod.tokenizer = FastActionTokenizer.from_pretrained(args.fast)
         chunks = _chunks(plan, seg, mod, src)
         suite, name = ep.env_task.split("/")
         node = {"_plugin_": "tabletop", "suite": suite, "task": names[suite].index(name)}
