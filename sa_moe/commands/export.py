@@ -10,8 +10,6 @@ written by ``sa_moe.train.export`` (layout in its docstring and ``docs/training.
 
 from __future__ import annotations
 
-import os
-import time
 from pathlib import Path
 
 from omegaconf import DictConfig, ListConfig
@@ -38,17 +36,9 @@ def export_command(cfg: DictConfig, console: Console | None = None) -> dict:
     train = cfg.get("train") or {}
     ref = open_checkpoint(str(given), trust_dcp=bool(train.get("trust_dcp", False)))
     check_matches(ref, cfg)  # an experiment=/size= given must be the checkpoint's
-    out = cfg.get("out") or (cfg.get("run") or {}).get("out_dir")
-    out = (
-        Path(str(out))
-        if out
-        else Path(f"runs/export/{ref.experiment}-{time.strftime('%Y%m%d-%H%M%S')}")
-    )
-    probe = out
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise ExportError(f"out={str(out)!r}: {str(probe)!r} is not writable; choose another out=")
+    from sa_moe.commands import out_dir
+
+    out = out_dir(cfg, "export", ref.experiment, ExportError)
     console.print(f"[bold]export[/] {ref.label} -> {out}", highlight=False)
     result = export_checkpoint(ref, out)
     table = Table(title=f"export of {ref.experiment} (size {ref.size})")

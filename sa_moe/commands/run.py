@@ -5,8 +5,6 @@ This is the one place that reads ``cfg.run``; the session and the loop receive o
 
 from __future__ import annotations
 
-import os
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -70,22 +68,9 @@ def script_from_config(run: DictConfig, instruction: str) -> list[Utterance]:
 
 def _out_dir(cfg: DictConfig) -> Path:
     """The output directory, checked writable before anything expensive runs."""
-    given = cfg.get("out") or cfg.run.get("out_dir")
-    out = (
-        Path(str(given)) if given else Path(f"runs/run/{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    )
-    probe = out
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise RunConfigError(
-            f"out={str(out)!r}: {str(probe)!r} is a file, not a directory; choose another out="
-        )
-    if not os.access(probe, os.W_OK):
-        raise RunConfigError(
-            f"out={str(out)!r}: {str(probe)!r} is not writable; choose another out="
-        )
-    return out
+    from sa_moe.commands import out_dir
+
+    return out_dir(cfg, "run", cfg.name, RunConfigError)
 
 
 def run_session(system: Any, cfg: DictConfig, context_blocks: int | None) -> DuplexSession:

@@ -9,8 +9,6 @@ directory, the ASR checkpoint) before the model is built; saved episodes go to
 
 from __future__ import annotations
 
-import os
-import time
 from pathlib import Path
 from typing import Any
 
@@ -27,20 +25,9 @@ class ServeError(SaMoeError, ValueError):
 def serve_out_dir(cfg: DictConfig) -> Path:
     """``out`` (default ``runs/serve/<experiment>-<time>``), checked writable (nothing is
     created until an episode is saved)."""
-    given = cfg.get("out") or cfg.run.get("out_dir")
-    out = (
-        Path(str(given))
-        if given
-        else Path(f"runs/serve/{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    )
-    probe = out
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise ServeError(f"out={str(out)!r}: {str(probe)!r} is a file; choose another out=")
-    if not os.access(probe, os.W_OK):
-        raise ServeError(f"out={str(out)!r}: {str(probe)!r} is not writable; choose another out=")
-    return out
+    from sa_moe.commands import out_dir
+
+    return out_dir(cfg, "serve", cfg.name, ServeError)
 
 
 def build_server(cfg: DictConfig, say: Any = print) -> Any:
