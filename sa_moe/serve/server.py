@@ -10,6 +10,7 @@ kept for the next visitor; at most ``serve.max_sessions`` exist. The run setting
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import threading
 import time
@@ -111,10 +112,12 @@ class DemoServer:
         self.lock = threading.Lock()
         self.free: list[Slot] = []
         self.busy: set[int] = set()
+        self.slots: list[Slot] = []  # every slot built (close() closes each)
         self._ids = itertools.count(1)
         self.visitors = 0
         self.side = ThreadPoolExecutor(1, thread_name_prefix="sa-moe-side")  # saves, ASR
         self.free.append(self._build(0, say))  # the first slot now: errors before serving
+        self.slots.append(self.free[0])
         if settings.asr is not None:
             from sa_moe.eval.speech_out import AsrJudge
 
@@ -166,6 +169,9 @@ class DemoServer:
                     self.busy.discard(index)
                 raise
         slot.visitor = number
+        with self.lock:
+            if slot not in self.slots:
+                self.slots.append(slot)
         return slot
 
     def release(self, slot: Slot) -> None:
@@ -196,8 +202,9 @@ class DemoServer:
 
     def close(self) -> None:
         self.side.shutdown(wait=False, cancel_futures=True)
-        with self.lock:
-            slots, self.free = list(self.free), []
+        with self.lock:  # every slot, busy ones too: each closes on its own thread, after the
+            slots, self.free, self.slots = list(self.slots), [], []  # block it may be running
         for slot in slots:
-            slot.thread.submit(slot.live.close).result()
+            with contextlib.suppress(RuntimeError):  # its executor already shut down
+                slot.thread.submit(slot.live.close).result()
             slot.thread.shutdown(wait=True)

@@ -130,3 +130,19 @@ def test_typed_speech_is_queued_after_what_is_already_spoken():
     assert a.sum() == 5 and started == [(0, 2, "one")]
     b, started = typed.take(2)
     assert b.sum() == 5 and started == [(2, 3, "two")]
+
+
+def test_close_closes_every_slot_busy_ones_too(tmp_path):
+    """Shutting the server down frees each visitor's simulator and GL context, also those of
+    visitors still connected (closed on their own thread, after the block they may run)."""
+    from sa_moe.commands.serve import build_server
+
+    from .conftest import compose_serve
+
+    server = build_server(
+        compose_serve(f"out={tmp_path}", "serve.max_sessions=2"), say=lambda m: None
+    )
+    a, b = server.acquire(), server.acquire()  # two visitors, neither released
+    assert a is not None and b is not None and a is not b and server.acquire() is None
+    server.close()
+    assert a.live.env._closed and b.live.env._closed
