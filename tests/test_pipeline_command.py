@@ -158,5 +158,8 @@ def test_the_tiny_pipeline_end_to_end(tmp_path) -> None:
     assert "speech_output" in json.dumps(doc)
     metrics = json.loads((out / "eval" / "metrics.json").read_text())
     assert metrics["checkpoint"] and metrics["asr_judge"]["path"].endswith("stage1_speech")
+    curves = json.loads((out / "learning_curves.json").read_text())["runs"]
+    assert set(curves) == {"stage1", "stage2", "stage3"} and curves["stage2"]["steps"] == 4
+    assert "learning_curves.png" in (out / "pipeline.md").read_text()
     again = pipeline_command(_cfg(*extra), QUIET, ["experiment=ellsa", "size=tiny"])
     assert all(s.get("skipped") for s in again["steps"].values())

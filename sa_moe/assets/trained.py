@@ -45,6 +45,23 @@ def _table(metrics: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _val_line(work: Path) -> str:
+    """The first, best and last validation loss of each stage, in words."""
+    path = work / "learning_curves.json"
+    if not path.is_file():
+        return "no validation losses"
+    runs = json.loads(path.read_text()).get("runs", {})
+    parts = []
+    for name, r in runs.items():
+        v = r.get("val_loss")
+        if v:
+            parts.append(
+                f"{name} validation loss {v['first'][1]:.3f} at step {v['first'][0]}, best "
+                f"{v['best'][1]:.3f} at {v['best'][0]}, last {v['last'][1]:.3f} at {v['last'][0]}"
+            )
+    return "; ".join(parts) or "no validation losses"
+
+
 def build_shipped(root: Path, work: Path) -> Path:
     """Run the pipeline of ``SHIPPED_RUN`` in ``work`` and install its export as
     ``root/checkpoints/ellsa-tiny``; returns that folder."""
@@ -61,6 +78,9 @@ def build_shipped(root: Path, work: Path) -> Path:
     shutil.copytree(work / "export", tmp)
     metrics = json.loads((work / "eval" / "metrics.json").read_text())
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    for name in ("learning_curves.json", "learning_curves.png"):  # the stages' losses
+        if (work / name).is_file():
+            shutil.copy2(work / name, tmp / name)
     steps = state["steps"]
     timing = "\n".join(
         f"| {name} | {float(s.get('seconds') or 0) / 60:.1f} min |" for name, s in steps.items()
@@ -85,6 +105,9 @@ which runs `sa-moe pipeline` with `sa_moe.assets.trained.SHIPPED_RUN`:
 | step | wall time (2 CPU cores) |
 |---|---|
 {timing}
+
+The stages' training and validation losses: [learning_curves.png](learning_curves.png)
+(`learning_curves.json`: {_val_line(work)}).
 
 ## Measured on the {metrics.get("split", "test")} split by `sa-moe eval` (other seeds, speakers and questions than training)
 

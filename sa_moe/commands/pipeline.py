@@ -356,6 +356,8 @@ def _write_state(out: Path, state: dict[str, Any]) -> None:
             f"`sa-moe {' '.join(s.get('argv', []))}` |"
         )
     lines += ["", f"Wall time of the steps run this time: {total / 60:.1f} min.", ""]
+    if (out / "learning_curves.png").is_file():
+        lines.append("The training stages' losses: [learning_curves.png](learning_curves.png).")
     if (out / "eval" / "report.md").is_file():
         lines.append("The evaluation's report: [eval/report.md](eval/report.md).")
     atomic_write_text(out / "pipeline.md", "\n".join(lines) + "\n")
@@ -440,8 +442,16 @@ def run_steps(steps: Sequence[Step], out: Path, console: Console, cfg: DictConfi
                 highlight=False,
             )
             progress.advance(task)
+    _write_curves(steps, out)
     _write_state(out, state)
     return state
+
+
+def _write_curves(steps: Sequence[Step], out: Path) -> None:
+    """``out/learning_curves.{json,png}`` of the training steps (``sa_moe/train/curves.py``)."""
+    from sa_moe.train.curves import write_curves
+
+    write_curves({s.name: s.output for s in steps if s.name in DIRS}, out)
 
 
 def pipeline_command(
