@@ -244,6 +244,11 @@ class Visitor:
     def on_audio(self, frame: P.AudioFrame, now: float) -> None:
         if not (self.started and self.mic):
             raise P.ProtocolError("audio before a {'type': 'start', 'mic': true} message")
+        if self.mic_offset is None:
+            # the page counts samples from its first; a mic that opened after blocks were played
+            # (FIRST_AUDIO_WAIT_S) starts at the next unplayed block, else all of it is late
+            self.mic_offset = self.mic_in.next * self.block_n - frame.start
+        frame = P.AudioFrame(frame.start + self.mic_offset, frame.samples)
         if frame.start > self.mic_in.next * self.block_n + self.mic_in.max_ahead * self.block_n:
             raise P.ProtocolError(
                 f"audio frame at sample {frame.start}, blocks ahead of the stream "
@@ -262,6 +267,7 @@ class Visitor:
                 raise P.ProtocolError("a second 'start' on one connection; send 'reset'")
             self.started, self.mic = True, msg["mic"]
             self.mic_in = MicInput(self.block_n)
+            self.mic_offset: int | None = None  # stream sample of the page's sample 0
             self.typed = TypedSpeech(self.block_n)
             self.utterances = Utterances(self.live.session.speech_threshold)
             self.t0 = None if self.mic else time.perf_counter()

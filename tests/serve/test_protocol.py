@@ -65,3 +65,28 @@ def test_typed_words_are_spoken_into_the_stream(client):
         assert ep["task"] == 0 and ep["seed"] == 1 and ep["name"].startswith("spatial/")
         assert receive_until(ws, is_type("block"))[-1]["block"] == 0  # a new episode
         bye(ws)
+
+
+def test_a_mic_that_opens_late_is_heard_from_the_next_block(client, speech, monkeypatch):
+    """The page counts its samples from its first; when the mic opens after the server has
+    paced blocks of silence, its first block lands on the next unplayed block, not in the past
+    (where every sample would be dropped as late, for the rest of the visit)."""
+    from sa_moe.serve import app
+
+    monkeypatch.setattr(app, "FIRST_AUDIO_WAIT_S", 0.2)
+    with connect(client) as ws:
+        ws.receive_text()
+        ws.send_text(json.dumps({"type": "start", "mic": True, "task": 0, "seed": 0}))
+        got = receive_until(ws, lambda m: is_type("block")(m) and m["block"] == 1)
+        silent = [m for m in got if is_type("block")(m)]
+        assert [b["filled"] for b in silent] == [16000, 16000]  # paced without the mic
+        got = []
+        for i, chunk in enumerate(blocks_of(speech, 3)):  # the page's own count starts at 0
+            ws.send_bytes(P.encode_audio(i * 16000, chunk))
+            got += receive_until(ws, is_type("block"))
+        blocks = [m for m in got if is_type("block")(m)]
+        assert [b["block"] for b in blocks][-1] >= 4
+        heard = [b for b in blocks if b["filled"] == 0]
+        assert len(heard) >= 2 and "<speech>" in heard[0]["heard"], blocks
+        assert blocks[-1]["audio_in"]["late"] == 0 and blocks[-1]["audio_in"]["received"] == 48000
+        bye(ws)
