@@ -14,23 +14,18 @@ render's log-mel from its units.
 The loss of a batch is ``unit cross-entropy (token mean over units and <eoc>) + mel_weight *
 log-mel L1 (frame mean)``, both means over the whole optimiser batch whatever the micro-batching.
 
-Two ways to run it:
-
-- ``Stage3Trainer``: what ``sa-moe train train=stage3|small_stage3`` runs. It is the ``Trainer``
+``Stage3Trainer`` is what ``sa-moe train train=stage3|small_stage3`` runs. It is the ``Trainer``
   (checked recipe, the parameter table, datasets and their token caches, mixture-weighted seeded
   batches, AdamW with the closed-form schedule, ``metrics.jsonl``, validation, atomic keep-last-K
   checkpoints of the speech output only, exact resume) with the stage-3 example and loss: each
   episode's ``SpeechExample`` is computed once (the experts are frozen, so it never changes) and
   episodes without a spoken answer are dropped before the batch order is made.
-- ``train_speech_output``: the same loss as one plain function over in-memory episodes (tests,
-  notebooks).
 """
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -245,14 +240,6 @@ def stage3_loss(
     }
 
 
-@dataclass
-class Stage3Result:
-    """What ``train_speech_output`` did: one metrics dict per step, the examples used."""
-
-    metrics: list[dict[str, float]]
-    examples: int
-
-
 def _check_speech_output(system: System) -> Any:
     so = system.speech_output
     if so is None or not all(hasattr(so, a) for a in ("unit_loss", "mel_loss", "parameters")):
@@ -261,73 +248,6 @@ def _check_speech_output(system: System) -> Any:
             "experiment with a trainable one: speech_output=embedded"
         )
     return so
-
-
-def train_speech_output(
-    system: System,
-    episodes: Sequence[RecordedEpisode],
-    *,
-    steps: int,
-    batch_size: int = 8,
-    lr: float = 2e-4,
-    betas: tuple[float, float] = (0.9, 0.95),
-    weight_decay: float = 0.0,
-    warmup_fraction: float = 0.01,
-    max_grad_norm: float = 1.0,
-    mel_weight: float = 1.0,
-    seed: int = 0,
-    on_step: Callable[[dict[str, float]], None] | None = None,
-) -> Stage3Result:
-    """Train ``system.speech_output`` on ``episodes`` for ``steps`` AdamW steps (everything else
-    frozen: only the speech output's parameters get gradients; the experts run under no_grad).
-
-    The batch of step ``s`` is slots ``[s * batch_size, (s + 1) * batch_size)`` of a seeded
-    permutation per epoch of the episodes that answer; the learning rate warms up linearly over
-    ``ceil(warmup_fraction * steps)`` steps, then stays (paper: AdamW (0.9, 0.95), 1% warm-up)."""
-    so = _check_speech_output(system)
-    targets = AnswerTargets(so.codebook)
-    examples = [speech_example(system, ep, targets) for ep in episodes]
-    examples = [ex for ex in examples if ex.chunks]
-    if not examples:
-        raise Stage3Error(
-            f"none of the {len(episodes)} episode(s) has an answer to speak; stage 3 trains on "
-            "episodes with spoken answers (spoken_qa, speaking_while_acting, ...)"
-        )
-    params = [p for p in so.parameters()]
-    for p in params:
-        p.requires_grad_(True)
-    opt = torch.optim.AdamW(params, lr=lr, betas=betas, weight_decay=weight_decay)
-    warm = max(1, math.ceil(warmup_fraction * steps))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
-    gen = torch.Generator().manual_seed(seed)
-    order: list[int] = []
-    metrics = []
-    so.train()
-    try:
-        for step in range(steps):
-            while len(order) < batch_size:
-                order += torch.randperm(len(examples), generator=gen).tolist()
-            batch, order = order[:batch_size], order[batch_size:]
-            loss, parts = stage3_loss(so, [examples[i] for i in batch], mel_weight)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
-            lr_now = opt.param_groups[0]["lr"]
-            opt.step()
-            sched.step()
-            m = {
-                "step": step,
-                "loss": float(loss.detach()),
-                "lr": lr_now,
-                "grad_norm": float(norm),
-                **parts,
-            }
-            metrics.append(m)
-            if on_step is not None:
-                on_step(m)
-    finally:
-        so.eval()
-    return Stage3Result(metrics, len(examples))
 
 
 class Stage3Sums:
@@ -483,12 +403,10 @@ __all__ = [
     "SpeechExample",
     "Stage3Error",
     "answer_chunk_units",
-    "Stage3Result",
     "Stage3Sums",
     "Stage3Trainer",
     "example_counts",
     "speech_example",
     "stage3_sums",
     "stage3_loss",
-    "train_speech_output",
 ]

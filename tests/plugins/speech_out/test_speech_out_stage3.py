@@ -1,9 +1,9 @@
-"""Stage 3 on size=tiny: the targets line up with the text chunks, and training lowers the loss."""
+"""Stage 3 on size=tiny: the targets line up with the text chunks (training: tests/train/test_stage3_trainer.py)."""
 
 import pytest
 import torch
 
-from sa_moe.train.stage3 import AnswerTargets, Stage3Error, speech_example, train_speech_output
+from sa_moe.train.stage3 import AnswerTargets, speech_example
 
 OVERRIDES = [
     "experiment=ellsa",
@@ -12,8 +12,6 @@ OVERRIDES = [
     "speech_output.lm={d_model: 64, layers: 2, heads: 2, ff: 128}",
     "speech_output.decoder_hidden=64",
 ]
-#: first and last loss of the pinned run (CPU, one thread; unit CE + mel L1)
-FIRST_LOSS, LAST_LOSS = 6.821857, 1.726536
 
 
 @pytest.fixture(scope="module")
@@ -50,27 +48,3 @@ def test_targets_follow_the_text_chunks(tiny):
     assert ex.mels[0][0] == units and ex.mels[0][1].shape == (4 * len(units), 80)
     # the hidden states are the speech expert's at those text positions: not all equal
     assert not torch.allclose(ex.chunks[0].hidden[0], ex.chunks[0].hidden[1])
-
-
-def test_stage3_trains_and_lowers_the_loss(tiny):
-    system, episodes = tiny
-    so = system.speech_output
-    frozen = {n: p.detach().clone() for n, p in system.model.named_parameters()}
-    before = {n: p.detach().clone() for n, p in so.connector.named_parameters()}
-    r = train_speech_output(system, episodes, steps=25, batch_size=2, lr=3e-3, warmup_fraction=0.1)
-    losses = [m["loss"] for m in r.metrics]
-    assert r.examples == 3 and len(losses) == 25
-    assert losses[-1] < 0.5 * losses[0]
-    assert losses[0] == pytest.approx(FIRST_LOSS, abs=1e-4)
-    assert losses[-1] == pytest.approx(LAST_LOSS, abs=1e-3)
-    assert r.metrics[-1]["mel_loss"] < r.metrics[0]["mel_loss"]  # the decoder trains too
-    assert all(torch.equal(p, frozen[n]) for n, p in system.model.named_parameters())
-    assert any(not torch.equal(p, before[n]) for n, p in so.connector.named_parameters())
-
-
-def test_stage3_refuses_a_system_without_a_trainable_speech_output(tiny):
-    system, episodes = tiny
-    from dataclasses import replace
-
-    with pytest.raises(Stage3Error, match="speech_output=embedded"):
-        train_speech_output(replace(system, speech_output=None), episodes, steps=1)
