@@ -32,6 +32,7 @@ from .records import EvalEpisode, read_episode, write_json_atomic
 
 METRICS_FORMAT = "sa-moe.metrics/1"
 RUN_FILE = "run.json"
+RUN_FORMAT = "sa-moe.eval-run/1"
 #: the paper's tables in order; tasks registered by plugins come after
 TABLE_ORDER = (
     "asr",
@@ -329,7 +330,13 @@ def prepare_out(out: Path, plan: EvalPlan, *, resume: bool) -> list[tuple[str, i
     run_file = out / RUN_FILE
     doc = plan.to_json()
     if run_file.is_file():
-        old = json.loads(run_file.read_text()).get("plan", {})
+        found = json.loads(run_file.read_text())
+        if found.get("format", RUN_FORMAT) != RUN_FORMAT:  # one without a format came first
+            raise EvalError(
+                f"{run_file} is {found.get('format')!r}, not {RUN_FORMAT!r} (another sa-moe "
+                "version's evaluation); use another out=DIR"
+            )
+        old = found.get("plan", {})
         # a key an older run.json lacks compares as null (asr_judge came later)
         diff = sorted(k for k in {*doc, *old} if _comparable(old.get(k)) != _comparable(doc.get(k)))
         if diff:
@@ -344,7 +351,7 @@ def prepare_out(out: Path, plan: EvalPlan, *, resume: bool) -> list[tuple[str, i
             )
     elif (out / "metrics.json").exists():
         raise EvalError(f"out={out} holds metrics.json but no {RUN_FILE}; choose another out")
-    write_json_atomic(run_file, {"plan": doc, "written_by": "sa-moe eval"})
+    write_json_atomic(run_file, {"format": RUN_FORMAT, "plan": doc, "written_by": "sa-moe eval"})
     pending = []
     for job in plan.jobs():
         path = episode_path(out, job[0], job[1])

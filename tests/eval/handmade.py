@@ -116,7 +116,10 @@ def write_eval(out, experiment, episodes, *, block_seconds=1.0, policy="model", 
     for e in episodes:
         e.experiment, e.policy = experiment, policy
     metrics = compute_metrics(episodes, tasks, policy=policy)
-    write_json_atomic(out / "run.json", {"plan": plan.to_json(), "written_by": "test"})
+    write_json_atomic(
+        out / "run.json",
+        {"format": "sa-moe.eval-run/1", "plan": plan.to_json(), "written_by": "test"},
+    )
     write_json_atomic(out / "metrics.json", metrics_document(plan, episodes, metrics))
     if records:
         for e in episodes:

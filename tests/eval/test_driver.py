@@ -124,6 +124,11 @@ def test_a_crash_is_a_recorded_failure_and_resume_continues(tmp_path, monkeypatc
         run(p, tmp_path, resume=False)
     with pytest.raises(EvalError, match="other settings"):
         run(replace(p, episodes=4), tmp_path)
+    doc = json.loads((tmp_path / "run.json").read_text())
+    assert doc["format"] == "sa-moe.eval-run/1"
+    (tmp_path / "run.json").write_text(json.dumps({**doc, "format": "sa-moe.eval-run/9"}))
+    with pytest.raises(EvalError, match=r"'sa-moe.eval-run/9', not 'sa-moe.eval-run/1'"):
+        run(p, tmp_path)
 
 
 def test_plans_are_checked_before_anything_runs(tmp_path):
