@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import html
 import json
 import math
 import secrets
@@ -36,7 +37,7 @@ from sa_moe.runtime.loop import Utterance
 
 from . import protocol as P
 from .episode import UNTRANSCRIBED, LiveEpisode
-from .pacing import MicInput, TypedSpeech, Utterances
+from .pacing import MicInput, StreamClock, TypedSpeech, Utterances
 from .server import DemoServer, Slot
 
 HEADERS = {
@@ -59,12 +60,14 @@ def _static_dir() -> str:
 
 
 def _page(title: str, body: str, status: int) -> HTMLResponse:
-    html = (
+    """A notice page; ``title`` and ``body`` are text (escaped: a request's Host may be in it)."""
+    title, body = html.escape(title), html.escape(body)
+    doc = (
         f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title>"
         f"<link rel='stylesheet' href='/static/style.css'></head><body class='notice'>"
         f"<h1>{title}</h1><p id='notice'>{body}</p></body></html>"
     )
-    return HTMLResponse(html, status_code=status, headers=HEADERS)
+    return HTMLResponse(doc, status_code=status, headers=HEADERS)
 
 
 def _loopback_host(host_header: str) -> bool:
@@ -177,6 +180,7 @@ class Visitor:
         self.saves = 0
         self.answer_ms: list[float] = []
         self.closing: tuple[int, str] | None = None
+        self.side_tasks: set[asyncio.Future] = set()  # ASR transcriptions under way
 
     # ---- the three tasks ---------------------------------------------------------------------
     async def run(self) -> None:
@@ -189,9 +193,9 @@ class Visitor:
                 if exc is not None and not isinstance(exc, WebSocketDisconnect):
                     raise exc
         finally:
-            for t in tasks:
+            for t in [*tasks, *self.side_tasks]:
                 t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await asyncio.gather(*tasks, *self.side_tasks, return_exceptions=True)
             if self.closing is not None:
                 with contextlib.suppress(Exception):
                     await self.ws.close(code=self.closing[0], reason=self.closing[1][:120])
@@ -248,16 +252,14 @@ class Visitor:
             # the page counts samples from its first; a mic that opened after blocks were played
             # (FIRST_AUDIO_WAIT_S) starts at the next unplayed block, else all of it is late
             self.mic_offset = self.mic_in.next * self.block_n - frame.start
-        frame = P.AudioFrame(frame.start + self.mic_offset, frame.samples)
-        if frame.start > self.mic_in.next * self.block_n + self.mic_in.max_ahead * self.block_n:
-            raise P.ProtocolError(
-                f"audio frame at sample {frame.start}, blocks ahead of the stream "
-                f"(now at sample {self.mic_in.next * self.block_n})",
-                P.CLOSE_POLICY,
-            )
-        if self.t0 is None:  # the stream's origin: the first frame's end, on our clock
-            self.t0 = now - (frame.start + len(frame.samples)) / P.SAMPLE_RATE
-        self.mic_in.add(frame.start, frame.samples, now)
+        start, end = (
+            frame.start + self.mic_offset,
+            frame.start + self.mic_offset + len(frame.samples),
+        )
+        # frames far ahead (a pacer held up by a save or a reset) are dropped and counted by
+        # MicInput, not fatal; a pacer that far behind skips to the present
+        self.clock.frame(now, end, late=(end - 1) // self.block_n < self.mic_in.next)
+        self.mic_in.add(start, frame.samples, now)
         self.wake.set()
 
     async def on_control(self, msg: dict[str, Any]) -> None:
@@ -270,13 +272,13 @@ class Visitor:
             self.mic_offset: int | None = None  # stream sample of the page's sample 0
             self.typed = TypedSpeech(self.block_n)
             self.utterances = Utterances(self.live.session.speech_threshold)
-            self.t0 = None if self.mic else time.perf_counter()
+            self.clock = StreamClock(self.block_s, P.SAMPLE_RATE)  # mic: anchored by a frame
             self.t_start = time.perf_counter()
             self.stream_block = 0  # blocks of wall-clock stream played (over resets)
             self.spans: list[tuple[int, int, str]] = []  # typed words: (first, end) episode blocks
             await self.reset_episode(msg["task"], msg["seed"])
             if not self.mic:  # the clock starts once the episode is there (a build is not lag)
-                self.t0 = time.perf_counter()
+                self.clock.t0 = time.perf_counter()
             self.wake.set()
         elif not self.started:
             raise P.ProtocolError(f"{kind!r} before 'start'")
@@ -324,25 +326,25 @@ class Visitor:
                 req = self.requests.pop(0)
                 if req["type"] == "reset":
                     await self.reset_episode(req["task"], req["seed"])
-                    if not self.mic:  # re-anchor: the reset's build time is not lag
-                        self.t0 = time.perf_counter() - self.stream_block * self.block_s
                 else:
                     await self.save()
+                if not self.mic:  # re-anchor: the reset's build or the save is not lag
+                    self.clock.t0 = time.perf_counter() - self.stream_block * self.block_s
             K = self.stream_block
-            if self.mic and self.t0 is None:  # no mic audio yet
+            if self.mic and self.clock.t0 is None:  # no mic audio yet
                 if time.perf_counter() - self.t_start < FIRST_AUDIO_WAIT_S:
                     await self._wait(0.1)
                     continue
-                self.t0 = self.t_start
+                self.clock.t0 = self.t_start
             grace = s.grace_s if self.mic else 0.0
-            deadline = self.t0 + (K + 1) * self.block_s + grace
             while not (self.mic and self.mic_in.ready(K)) and not self.requests:
-                left = deadline - time.perf_counter()
+                left = self.clock.deadline(K, grace) - time.perf_counter()  # a frame may move it
                 if left <= 0:
                     break
                 await self._wait(left)
             if self.requests:
                 continue
+            deadline = self.clock.deadline(K, grace)
             lag = time.perf_counter() - deadline
             if lag > s.max_lag_s:  # behind the wall clock: skip to now and say so
                 n = max(1, math.ceil(lag / self.block_s))  # never 0: the loop must move on
@@ -356,9 +358,8 @@ class Visitor:
                 continue
             if self.mic:
                 chunk, filled, done = self.mic_in.take(K)
-                if done is not None:  # re-anchor slowly on late arrivals (clock drift)
-                    t0 = done - (K + 1) * self.block_s
-                    self.t0 = t0 if t0 < self.t0 else self.t0 + 0.1 * (t0 - self.t0)
+                if done is not None:  # follow the arrivals (clock drift)
+                    self.clock.completed(K, done)
             else:
                 chunk, filled, done = np.zeros(self.block_n, np.float32), 0, deadline
             self.stream_block += 1
@@ -432,7 +433,9 @@ class Visitor:
             live.set_heard(range(first, end), text, first * self.block_s, "spoken")
             await self.send_json({"type": "heard", "first": first, "end": end, "text": text})
 
-        asyncio.ensure_future(later())
+        task = asyncio.ensure_future(later())
+        self.side_tasks.add(task)  # cancelled when the visit ends (Visitor.run)
+        task.add_done_callback(self.side_tasks.discard)
 
     async def save(self) -> None:
         s = self.server.settings

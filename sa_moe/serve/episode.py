@@ -53,12 +53,21 @@ class LiveEpisode:
 
     steps_per_action: simulator steps each model action is held for (as ``run_episode``).
     max_blocks: the episode's length limit (a record in memory grows with every block).
+    experiment, checkpoint: what the record names (``sa-moe run``'s labels: ``none`` = untrained).
     """
 
     def __init__(
-        self, session: DuplexSession, env: Any, *, steps_per_action: int, max_blocks: int
+        self,
+        session: DuplexSession,
+        env: Any,
+        *,
+        steps_per_action: int,
+        max_blocks: int,
+        experiment: str = "",
+        checkpoint: str = "none",
     ) -> None:
         self.session, self.env = session, env
+        self.experiment, self.checkpoint = str(experiment), str(checkpoint)
         self.steps_per_action, self.max_blocks = max(1, int(steps_per_action)), int(max_blocks)
         self.block_s = float(session.layout.block_seconds)
         self.block_n = int(round(self.block_s * SAMPLE_RATE))
@@ -92,8 +101,10 @@ class LiveEpisode:
         if self.voice_out is not None:
             self.voice_out.start(1, block_seconds=self.block_s)
         self.rec = EpisodeRecord(
-            env=env.name, task=env.task_name, instruction=env.instruction, script=[]
-        )
+            env=env.name, task=env.task_name, instruction=env.instruction, script=[],
+            suite=getattr(env, "suite", None), seed=self.seed,
+            experiment=self.experiment, checkpoint=self.checkpoint,
+        )  # fmt: skip
         self.outputs: list[BlockOutput] = []
         self.frames: list[np.ndarray] = []
         self.user: list[np.ndarray] = []

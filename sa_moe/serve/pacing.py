@@ -92,6 +92,41 @@ class MicInput:
         self.next = k + 1
 
 
+class StreamClock:
+    """When block ``k`` of the mic stream ends on the server's clock: ``t0 + (k + 1) * block_s``.
+
+    Anchored by the first frame (its last sample is taken to arrive with no delay), then it
+    follows the arrivals: a block that completes earlier than the anchor says moves it there at
+    once, a later one 10% of the way (browser and server clocks drift); a frame whose samples all
+    came after their block was played moves it to that frame at once. So a lasting rise in the
+    page's latency above the grace costs one block, not the rest of the visit.
+    """
+
+    def __init__(self, block_s: float, sample_rate: int) -> None:
+        self.block_s, self.rate = float(block_s), int(sample_rate)
+        self.t0: float | None = None
+
+    def frame(self, now: float, end_sample: int, late: bool) -> None:
+        """A frame whose last sample is stream sample ``end_sample - 1`` arrived at ``now``;
+        ``late``: every sample of it was for a block already played."""
+        at = now - end_sample / self.rate  # the anchor under which it came just in time
+        if self.t0 is None or (late and at > self.t0):
+            self.t0 = at
+
+    def completed(self, k: int, done: float) -> None:
+        """Block ``k``'s last missing sample arrived at ``done``."""
+        at = done - (k + 1) * self.block_s
+        if self.t0 is None or at < self.t0:
+            self.t0 = at
+        else:
+            self.t0 += 0.1 * (at - self.t0)
+
+    def deadline(self, k: int, grace: float) -> float:
+        """When block ``k`` is played at the latest (silence filling what is missing)."""
+        assert self.t0 is not None, "the clock is anchored by the first frame or by the start"
+        return self.t0 + (k + 1) * self.block_s + grace
+
+
 @dataclass
 class TypedSpeech:
     """Typed words spoken by the user's voice (espeak) into the stream, after one another."""

@@ -145,7 +145,11 @@ class DemoServer:
         env = system.env
         steps = max(1, round(float(env.control_hz) / float(run.actions_per_second)))
         blocks = int(self.settings.max_episode_seconds / float(system.layout.block_seconds))
-        live = LiveEpisode(session, env, steps_per_action=steps, max_blocks=max(1, blocks))
+        live = LiveEpisode(
+            session, env, steps_per_action=steps, max_blocks=max(1, blocks),
+            experiment=str(self.cfg.get("name") or ""),
+            checkpoint="none" if self.ref is None else self.ref.label,  # as sa-moe run records it
+        )  # fmt: skip
         slot = Slot(system, session, live, index, thread)
         slot.choice = self.menu[0]
         return slot

@@ -98,11 +98,12 @@ def serve_settings(node: Any, environ: dict[str, str] | None = None) -> ServeSet
     if not isinstance(allow, bool):
         raise ServeConfigError(f"serve.allow_remote={allow!r}: give true or false")
     token = node.get("token") or environ.get(TOKEN_ENV) or None
+    source = "serve.token" if node.get("token") else f"${TOKEN_ENV}"
     if token is not None:
         token = str(token)
         if len(token) < 16 or not token.isascii() or not token.isprintable() or " " in token:
             raise ServeConfigError(
-                f"serve.token: {len(token)} characters; give at least 16 printable ASCII "
+                f"{source}: {len(token)} characters; give at least 16 printable ASCII "
                 f"characters without spaces (e.g. python -c 'import secrets; "
                 f"print(secrets.token_urlsafe(24))'), or leave it out"
             )

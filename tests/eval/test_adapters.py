@@ -187,7 +187,11 @@ def test_refusals_come_before_any_work(tmp_path, monkeypatch):
                           env_options={"dataset_path": "/nowhere"}))  # fmt: skip
 
 
-def test_cli_refusals_are_one_line(tmp_path, capsys):
+def test_cli_refusals_are_one_line(tmp_path, capsys, monkeypatch):
+    import sys
+
+    for name in ("libero", "libero.libero"):
+        monkeypatch.setitem(sys.modules, name, None)  # absent, even where it is installed
     assert cli(["env=libero", "tasks=[speech_manipulation]"], tmp_path / "a") == 1
     err = capsys.readouterr().err
     assert err.splitlines()[0].startswith("sa-moe eval: EvalError: env=libero needs the real")

@@ -118,6 +118,14 @@ def test_speak_hear_and_watch_in_the_browser(live_url, mic_wav, tmp_path):
             time.sleep(2)
             SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
             driver.save_screenshot(str(SCREENSHOT))
+        # a typed seed beyond the menu's range is clamped by the page, not a fatal message
+        box = driver.find_element("id", "seed")
+        box.clear()
+        box.send_keys("77.4")
+        driver.find_element("id", "reset").click()
+        wait_for(driver, lambda s: "(seed 49)" in driver.find_element("id", "instruction").text,
+                 what="the reset to seed 49")  # fmt: skip
+        assert box.get_attribute("value") == "49" and not state(driver)["errors"]
     finally:
         driver.quit()
 

@@ -48,6 +48,8 @@ def test_audio_blocks_in_words_frames_and_voice_out(client, demo, speech):
         rec = json.loads((demo.out_dir / "episodes" / saved["name"] / "episode.json").read_text())
         assert len(rec["blocks"]) >= n and rec["blocks"][0]["heard"] == ["<speech>"]
         assert rec["task"].startswith("spatial/") and "answer_ms_p90" in rec["latency"]
+        assert rec["format"] == "sa-moe.run-episode/1" and rec["experiment"] == "ellsa"
+        assert rec["checkpoint"] == "none" and rec["suite"] == "spatial" and rec["seed"] == 0
         bye(ws)
 
 

@@ -5,7 +5,7 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from sa_moe.serve import protocol as P
-from sa_moe.serve.pacing import MicInput, TypedSpeech
+from sa_moe.serve.pacing import MicInput, StreamClock, TypedSpeech
 from sa_moe.serve.settings import ServeConfigError, serve_settings
 
 from .conftest import bye, connect, receive_until
@@ -120,6 +120,48 @@ def test_mic_input_fills_missing_and_counts_late_audio():
     mic.add(500, np.ones(10, np.float32), now=3.0)  # blocks ahead: dropped
     c = mic.counts
     assert (c.late, c.filled, c.filled_blocks, c.ahead, c.received) == (40, 40, 1, 10, 210)
+
+
+def _paced(latency, blocks=12, grace=0.3):
+    """The app's pacing, simulated: the page sends block k at (k + 1) s + latency(k); the pacer
+    plays block k when it is complete or at its deadline. Returns each block's filled samples."""
+    B = 100
+    mic, clock = MicInput(block_n=B), StreamClock(1.0, sample_rate=B)
+    arrivals = [((k + 1) + latency(k), k) for k in range(blocks)]
+    filled, k, pending = [], 0, sorted(arrivals)
+    while k < blocks:
+        t_arrive, j = pending[0] if pending else (float("inf"), -1)
+        deadline = clock.deadline(k, grace) if clock.t0 is not None else float("inf")
+        if mic.ready(k) or deadline <= t_arrive:  # play block k (as the pacer: ready or due)
+            chunk, n, done = mic.take(k)
+            if done is not None:
+                clock.completed(k, done)
+            filled.append(n)
+            k += 1
+            continue
+        pending.pop(0)  # a frame arrives (as on_audio)
+        clock.frame(t_arrive, (j + 1) * B, late=j < mic.next)
+        mic.add(j * B, np.ones(B, np.float32), t_arrive)
+    return filled, mic.counts
+
+
+def test_a_lasting_rise_in_latency_costs_one_block_not_the_visit():
+    # on time, then 0.8 s later for good (over the 0.3 s grace): one block is filled, then the
+    # clock follows the frames and every block is whole again
+    filled, counts = _paced(lambda k: 0.05 if k < 4 else 0.85)
+    assert filled == [0, 0, 0, 0, 100] + [0] * 7, filled
+    assert counts.late == 100 and counts.filled_blocks == 1
+    # jitter within the grace: nothing lost
+    filled, counts = _paced(lambda k: 0.05 + 0.2 * (k % 2))
+    assert filled == [0] * 12 and counts.late == 0
+    # the anchor follows an earlier arrival at once (a block that came early is played early)
+    clock = StreamClock(1.0, sample_rate=100)
+    clock.frame(2.5, 100, late=False)
+    assert clock.t0 == pytest.approx(1.5)
+    clock.completed(1, 2.9)  # block 1 ended at 2.9: anchor 0.9
+    assert clock.t0 == pytest.approx(0.9)
+    clock.completed(2, 4.9)  # later: a tenth of the way
+    assert clock.t0 == pytest.approx(0.9 + 0.1 * (1.9 - 0.9))
 
 
 def test_typed_speech_is_queued_after_what_is_already_spoken():

@@ -176,6 +176,15 @@ function pushMic(samples, rate) {
   }
 }
 
+// the seed box's value as the server takes it: an integer in 0..max_seed (typed values are not
+// limited by the input's max), shown back in the box
+function seedValue() {
+  const max = state.ready ? state.ready.max_seed : 0;
+  const v = Math.min(max, Math.max(0, Math.round(+$("seed").value || 0)));
+  $("seed").value = v;
+  return v;
+}
+
 async function start(mic) {
   $("start-mic").disabled = $("start-text").disabled = true;
   try { ctx = new AudioContext({ sampleRate: 16000 }); } catch (e) { ctx = new AudioContext(); }
@@ -188,7 +197,7 @@ async function start(mic) {
       banner(`no microphone (${e.name}): type to speak instead`, true); mic = false;
     }
   }
-  send({ type: "start", mic, task: +$("task").value, seed: +$("seed").value || 0 });
+  send({ type: "start", mic, task: +$("task").value, seed: seedValue() });
   controls(true);
   status(mic ? "live: microphone" : "live: typed words", "ok");
   if (!stream) return;
@@ -202,7 +211,7 @@ async function start(mic) {
 document.addEventListener("DOMContentLoaded", () => {
   $("start-mic").onclick = () => start(true);
   $("start-text").onclick = () => start(false);
-  $("reset").onclick = () => send({ type: "reset", task: +$("task").value, seed: +$("seed").value || 0 });
+  $("reset").onclick = () => send({ type: "reset", task: +$("task").value, seed: seedValue() });
   $("save").onclick = () => send({ type: "save" });
   $("type-form").onsubmit = (e) => {
     e.preventDefault();

@@ -48,3 +48,14 @@ def test_targets_follow_the_text_chunks(tiny):
     assert ex.mels[0][0] == units and ex.mels[0][1].shape == (4 * len(units), 80)
     # the hidden states are the speech expert's at those text positions: not all equal
     assert not torch.allclose(ex.chunks[0].hidden[0], ex.chunks[0].hidden[1])
+
+
+def test_stage3_refuses_a_system_without_a_trainable_speech_output(tiny):
+    from dataclasses import replace
+
+    from sa_moe.train.stage3 import Stage3Error, _check_speech_output
+
+    system, _ = tiny
+    assert _check_speech_output(system) is system.speech_output
+    with pytest.raises(Stage3Error, match="but it is NoneType; .*speech_output=embedded"):
+        _check_speech_output(replace(system, speech_output=None))
