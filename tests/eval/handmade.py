@@ -89,6 +89,19 @@ def qa_episodes(correct, *, seed0=0):
     ]
 
 
+def eval_plan(tasks, policy, episodes=2, *, env="tabletop", seed_offset=0, block_seconds=1.0,
+              settings=None, **kw):  # fmt: skip
+    """An ``ellsa`` test-split ``EvalPlan`` of ``tasks`` played by ``policy`` (``settings``: more
+    ``PlaySettings``; ``kw``: more plan fields)."""
+    from sa_moe.eval.driver import EvalPlan
+    from sa_moe.eval.live import PlaySettings
+
+    return EvalPlan(experiment="ellsa", tasks=list(tasks), split="test", episodes=episodes,
+                    seed_offset=seed_offset, env=env,
+                    settings=PlaySettings(policy=policy, experiment="ellsa", **(settings or {})),
+                    block_seconds=block_seconds, **kw)  # fmt: skip
+
+
 def hand_plan(experiment, tasks, *, episodes=1, block_seconds=1.0, policy="model"):
     """The ``EvalPlan`` a hand-made run claims to have played."""
     from sa_moe.eval.driver import EvalPlan

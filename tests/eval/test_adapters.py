@@ -11,26 +11,17 @@ import pytest
 
 from sa_moe.eval import driver as D
 from sa_moe.eval.errors import EvalError
-from sa_moe.eval.live import PlaySettings
 from sa_moe.tasks import make_task
 from tests.robustness import fake_calvin, fake_libero
+
+from .handmade import eval_plan
 
 GOAL = {"speech_manipulation": {"suites": ["goal"]}}
 
 
 def plan(tasks, policy, episodes=1, env="libero", **kw):
-    settings = kw.pop("settings", {})
-    return D.EvalPlan(
-        experiment="ellsa",
-        tasks=list(tasks),
-        split="test",
-        episodes=episodes,
-        seed_offset=kw.pop("seed_offset", 0),
-        env=env,
-        settings=PlaySettings(policy=policy, experiment="ellsa", image_size=8, **settings),
-        block_seconds=1.0,
-        **kw,
-    )
+    settings = {"image_size": 8, **kw.pop("settings", {})}
+    return eval_plan(tasks, policy, episodes, env=env, settings=settings, **kw)
 
 
 def run(p, out, **kw):

@@ -10,25 +10,14 @@ import pytest
 
 from sa_moe.eval import driver as D
 from sa_moe.eval.errors import EvalError
-from sa_moe.eval.live import PlaySettings
 from sa_moe.eval.records import read_episodes
+
+from .handmade import eval_plan
 
 SPATIAL = {"speech_manipulation": {"suites": ["spatial"]}}
 
 
-def plan(tasks, policy, episodes=2, **kw):
-    settings = kw.pop("settings", {})
-    return D.EvalPlan(
-        experiment="ellsa",
-        tasks=list(tasks),
-        split="test",
-        episodes=episodes,
-        seed_offset=kw.pop("seed_offset", 0),
-        env=kw.pop("env", "tabletop"),
-        settings=PlaySettings(policy=policy, experiment="ellsa", **settings),
-        block_seconds=kw.pop("block_seconds", 1.0),
-        **kw,
-    )
+plan = eval_plan
 
 
 def run(p, out, plots=False, **kw):
