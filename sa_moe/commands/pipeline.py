@@ -442,16 +442,22 @@ def run_steps(steps: Sequence[Step], out: Path, console: Console, cfg: DictConfi
                 highlight=False,
             )
             progress.advance(task)
-    _write_curves(steps, out)
     _write_state(out, state)
+    if _write_curves(steps, out, console):
+        _write_state(out, state)  # pipeline.md links them
     return state
 
 
-def _write_curves(steps: Sequence[Step], out: Path) -> None:
-    """``out/learning_curves.{json,png}`` of the training steps (``sa_moe/train/curves.py``)."""
+def _write_curves(steps: Sequence[Step], out: Path, console: Console) -> bool:
+    """``out/learning_curves.{json,png}`` of the training steps (``sa_moe/train/curves.py``);
+    a run whose metrics cannot be read is said, not fatal (the steps are done)."""
     from sa_moe.train.curves import write_curves
 
-    write_curves({s.name: s.output for s in steps if s.name in DIRS}, out)
+    try:
+        return bool(write_curves({s.name: s.output for s in steps if s.name in DIRS}, out))
+    except (ValueError, TypeError, AttributeError, OSError) as exc:
+        console.print(f"notice: no learning curves ({exc})", highlight=False)
+        return False
 
 
 def pipeline_command(

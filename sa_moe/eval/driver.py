@@ -28,11 +28,10 @@ from typing import Any
 
 from .errors import EvalError
 from .live import POLICIES, PlaySettings, play
-from .records import EvalEpisode, read_episode, write_json_atomic
+from .records import RUN_FORMAT, EvalEpisode, read_episode, write_json_atomic
 
 METRICS_FORMAT = "sa-moe.metrics/1"
 RUN_FILE = "run.json"
-RUN_FORMAT = "sa-moe.eval-run/1"
 #: the paper's tables in order; tasks registered by plugins come after
 TABLE_ORDER = (
     "asr",

@@ -21,6 +21,7 @@ from typing import Any
 from .errors import EvalError
 
 FORMAT = "sa-moe.episode/1"
+RUN_FORMAT = "sa-moe.eval-run/1"  # an evaluation's run.json (its plan)
 
 
 @dataclass

@@ -30,7 +30,7 @@ from .cells import (  # noqa: F401
     metric_columns,
 )
 from .errors import EvalError
-from .records import EvalEpisode, read_episode
+from .records import RUN_FORMAT, EvalEpisode, read_episode
 from .stats import Difference, paired_bootstrap
 
 Column = tuple[str, str]  # (header, metric name); a name ending in "/*": one column per suite
@@ -382,7 +382,10 @@ def load_run(metrics_path: Path) -> Run:
         raise EvalError(f"{metrics_path}: format {doc.get('format')!r} is not 'sa-moe.metrics/1'")
     folder = Path(metrics_path).parent
     run_file = folder / "run.json"
-    plan = json.loads(run_file.read_text()).get("plan", {}) if run_file.is_file() else {}
+    run_doc = json.loads(run_file.read_text()) if run_file.is_file() else {}
+    if run_doc.get("format", RUN_FORMAT) != RUN_FORMAT:
+        raise EvalError(f"{run_file}: format {run_doc.get('format')!r} is not {RUN_FORMAT!r}")
+    plan = run_doc.get("plan", {})
     eps = [read_episode(p) for p in sorted((folder / "episodes").glob("*.json"))]
     return Run(folder, doc, plan, eps)
 

@@ -258,7 +258,8 @@ class Visitor:
         )
         # frames far ahead (a pacer held up by a save or a reset) are dropped and counted by
         # MicInput, not fatal; a pacer that far behind skips to the present
-        self.clock.frame(now, end, late=(end - 1) // self.block_n < self.mic_in.next)
+        nxt = self.mic_in.next
+        self.clock.frame(now, end, late=(end - 1) // self.block_n < nxt, next_block=nxt)
         self.mic_in.add(start, frame.samples, now)
         self.wake.set()
 
@@ -322,8 +323,10 @@ class Visitor:
         while not self.started:
             await self._wait(None)
         while True:
+            held_by = ""  # a reset or save that held the pacer up: its time is not lag
             while self.requests:
                 req = self.requests.pop(0)
+                held_by = req["type"]
                 if req["type"] == "reset":
                     await self.reset_episode(req["task"], req["seed"])
                 else:
@@ -335,7 +338,8 @@ class Visitor:
                 if time.perf_counter() - self.t_start < FIRST_AUDIO_WAIT_S:
                     await self._wait(0.1)
                     continue
-                self.clock.t0 = self.t_start
+                # pace silence from now on (from t_start, block 0 would be 3 s late: "behind")
+                self.clock.t0 = time.perf_counter() - K * self.block_s
             grace = s.grace_s if self.mic else 0.0
             while not (self.mic and self.mic_in.ready(K)) and not self.requests:
                 left = self.clock.deadline(K, grace) - time.perf_counter()  # a frame may move it
@@ -352,9 +356,11 @@ class Visitor:
                     for j in range(n):
                         self.mic_in.skip(K + j)
                 self.stream_block += n
-                await self.send_json({"type": "status", "behind": True, "lag_s": round(lag, 2),
-                                      "skipped": n, "message": f"the server cannot keep up: "
-                                      f"{lag:.1f} s behind; skipped {n} block(s) of audio"})  # fmt: skip
+                why = (f"the {held_by} took {lag:.1f} s" if held_by
+                       else f"the server cannot keep up: {lag:.1f} s behind")  # fmt: skip
+                await self.send_json({"type": "status", "behind": not held_by,
+                                      "lag_s": round(lag, 2), "skipped": n,
+                                      "message": f"{why}; skipped {n} block(s) of audio"})  # fmt: skip
                 continue
             if self.mic:
                 chunk, filled, done = self.mic_in.take(K)

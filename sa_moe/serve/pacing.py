@@ -106,12 +106,16 @@ class StreamClock:
         self.block_s, self.rate = float(block_s), int(sample_rate)
         self.t0: float | None = None
 
-    def frame(self, now: float, end_sample: int, late: bool) -> None:
+    def frame(self, now: float, end_sample: int, late: bool, next_block: int = 0) -> None:
         """A frame whose last sample is stream sample ``end_sample - 1`` arrived at ``now``;
-        ``late``: every sample of it was for a block already played."""
+        ``late``: every sample of it was for a block already played (``next_block`` is the next
+        unplayed one: the anchor never puts its start after ``now``, so a resent old frame
+        cannot move the stream into the future)."""
         at = now - end_sample / self.rate  # the anchor under which it came just in time
-        if self.t0 is None or (late and at > self.t0):
+        if self.t0 is None:
             self.t0 = at
+        elif late and at > self.t0:
+            self.t0 = min(at, now - next_block * self.block_s)
 
     def completed(self, k: int, done: float) -> None:
         """Block ``k``'s last missing sample arrived at ``done``."""

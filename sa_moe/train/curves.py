@@ -34,9 +34,9 @@ def read_curves(run: Path) -> dict[str, Series]:
             continue
         try:
             rec = json.loads(line)
-        except ValueError as exc:
-            raise ValueError(f"{path}:{i} is not a JSON metrics line ({exc})") from None
-        step = int(rec.get("step", -1))
+            step = int(rec["step"])
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            raise ValueError(f"{path}:{i} is not a JSON metrics line ({exc!r})") from None
         for k, v in rec.items():
             is_loss = k == "loss" or k.startswith(("loss/", "val/loss"))
             if is_loss and isinstance(v, (int, float)) and math.isfinite(v):

@@ -118,6 +118,10 @@ def test_a_crash_is_a_recorded_failure_and_resume_continues(tmp_path, monkeypatc
     (tmp_path / "run.json").write_text(json.dumps({**doc, "format": "sa-moe.eval-run/9"}))
     with pytest.raises(EvalError, match=r"'sa-moe.eval-run/9', not 'sa-moe.eval-run/1'"):
         run(p, tmp_path)
+    from sa_moe.eval.report import load_run
+
+    with pytest.raises(EvalError, match=r"run.json: format 'sa-moe.eval-run/9' is not"):
+        load_run(tmp_path / "metrics.json")  # sa-moe report refuses it too
 
 
 def test_plans_are_checked_before_anything_runs(tmp_path):

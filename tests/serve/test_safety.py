@@ -188,3 +188,12 @@ def test_close_closes_every_slot_busy_ones_too(tmp_path):
     assert a is not None and b is not None and a is not b and server.acquire() is None
     server.close()
     assert a.live.env._closed and b.live.env._closed
+
+
+def test_a_resent_old_frame_cannot_move_the_stream_into_the_future():
+    clock = StreamClock(1.0, sample_rate=100)
+    clock.frame(1.0, 100, late=False)  # block 0 at its end: t0 = 0
+    clock.completed(0, 1.0)
+    # 10 minutes later the page resends sample 0 (all late): at most "block 3 starts now"
+    clock.frame(600.0, 100, late=True, next_block=3)
+    assert clock.t0 == pytest.approx(597.0) and clock.deadline(3, 0.0) == pytest.approx(601.0)
