@@ -19,17 +19,20 @@ from typing import Any
 SHIPPED_RUN: tuple[str, ...] = (
     "experiment=ellsa",
     "size=tiny",
-    "data.params={speech_manipulation: {suites: [goal]}, speaking_while_acting: {suites: [goal]}}",
-    "pipeline.tasks={speech_manipulation: 6, speaking_while_acting: 1, asr: 1, spoken_qa: 1, "
-    "context_vqa: 1, defective_instruction: 1, barge_in: 1}",
-    "pipeline.episodes=1600",
-    "pipeline.val_episodes=32",
+    # the acting tasks on one scene task, the main job's (goal/open_drawer): at this size and
+    # budget the model learns one task closed loop (70% from 800 steps) but not ten at once
+    "data.params={speech_manipulation: {suites: [goal], tasks: [0]}, "
+    "speaking_while_acting: {suites: [goal], tasks: [0]}, barge_in: {suites: [goal], tasks: [0]}}",
+    "pipeline.tasks={speech_manipulation: 4, speaking_while_acting: 1, barge_in: 1, asr: 1, "
+    "spoken_qa: 1, context_vqa: 1, defective_instruction: 1}",
+    "pipeline.episodes=800",
+    "pipeline.val_episodes=24",
     "pipeline.eval_episodes=10",
-    "pipeline.max_steps={stage1: 300, stage2: 2500, stage3: 300}",
+    "pipeline.max_steps={stage1: 200, stage2: 1500, stage3: 300}",
     "train.batch_size=4",
     "train.micro_batch_size=4",
-    "train.val_every=500",
-    "train.save_every=500",
+    "train.val_every=250",
+    "train.save_every=250",
 )
 NAME = "ellsa-tiny"
 
@@ -78,14 +81,20 @@ def build_shipped(root: Path, work: Path) -> Path:
     shutil.copytree(work / "export", tmp)
     metrics = json.loads((work / "eval" / "metrics.json").read_text())
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    for name in ("learning_curves.json", "learning_curves.png"):  # the stages' losses
-        if (work / name).is_file():
-            shutil.copy2(work / name, tmp / name)
     steps = state["steps"]
     timing = "\n".join(
         f"| {name} | {float(s.get('seconds') or 0) / 60:.1f} min |" for name, s in steps.items()
     )
     size = sum(f.stat().st_size for f in tmp.rglob("*") if f.is_file())
+    curves = [n for n in ("learning_curves.json", "learning_curves.png") if (work / n).is_file()]
+    for name in curves:  # the stages' losses (not counted in the export's size)
+        shutil.copy2(work / name, tmp / name)
+    curves_line = (
+        "The stages' training and validation losses: [learning_curves.png](learning_curves.png)\n"
+        f"(`learning_curves.json`: {_val_line(work)})."
+        if curves
+        else "(No learning curves: the pipeline did not write them.)"
+    )
     (tmp / "README.md").write_text(
         f"""# {NAME}: the shipped trained default
 
@@ -106,8 +115,7 @@ which runs `sa-moe pipeline` with `sa_moe.assets.trained.SHIPPED_RUN`:
 |---|---|
 {timing}
 
-The stages' training and validation losses: [learning_curves.png](learning_curves.png)
-(`learning_curves.json`: {_val_line(work)}).
+{curves_line}
 
 ## Measured on the {metrics.get("split", "test")} split by `sa-moe eval` (other seeds, speakers and questions than training)
 

@@ -107,7 +107,7 @@ speech_output:
   weights: null
   _refs_:
     tokenizer: tokenizers.text
-out: /work/runs/pipe-mask/stage3
+out: /work/regen/runs/ship2/stage3
 checkpoint: auto
 task: null
 split: null
@@ -122,9 +122,18 @@ data:
     speech_manipulation:
       suites:
       - goal
+      tasks:
+      - 0
     speaking_while_acting:
       suites:
       - goal
+      tasks:
+      - 0
+    barge_in:
+      suites:
+      - goal
+      tasks:
+      - 0
   split: train
   episodes: 100
   seed_offset: 0
@@ -137,18 +146,18 @@ data:
   out_of_range: refuse
 train:
   data:
-  - /work/runs/pipe-mask/data/train
+  - /work/regen/runs/ship2/data/train
   val_data:
-  - /work/runs/pipe-mask/data/validation
+  - /work/regen/runs/ship2/data/validation
   episodes: 8
   val_episodes: 4
   cache: auto
-  init: /work/runs/pipe-mask/stage2
+  init: /work/regen/runs/ship2/stage2
   resume: auto
   log_every: 1
-  save_every: 500
+  save_every: 250
   keep: 2
-  val_every: 500
+  val_every: 250
   progress: false
   device: auto
   threads: auto
@@ -156,6 +165,7 @@ train:
   trust_dcp: false
   tensorboard: false
   expert: null
+  history: mask
   stage: 3
   trainable:
   - synthesizer_connector
@@ -260,6 +270,20 @@ pipeline:
   eval_episodes: 10
   eval_tasks: null
   progress: true
+serve:
+  host: 127.0.0.1
+  port: 8765
+  allow_remote: false
+  token: null
+  origins: []
+  max_sessions: auto
+  asr: null
+  grace_s: 0.3
+  max_lag_s: 2.0
+  max_episode_seconds: 600
+  max_audio_seconds: 2.0
+  max_messages_per_second: 20
+  max_saves: 20
 size:
   name: tiny
   dtype: float32
