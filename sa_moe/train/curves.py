@@ -9,6 +9,7 @@ keeps what a reader needs (the training loss averaged over windows, every valida
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -49,18 +50,9 @@ def read_curves(run: Path) -> dict[str, Series]:
 def _windows(series: Series, window: int) -> Series:
     """The mean of each ``window`` consecutive steps, at the window's last step."""
     out: Series = []
-    acc: list[float] = []
-    last: int | None = None
-    prev = 0
-    for step, v in series:
-        key = (step - 1) // window
-        if last is not None and key != last and acc:
-            out.append((prev, sum(acc) / len(acc)))
-            acc = []
-        acc.append(v)
-        last, prev = key, step
-    if acc:
-        out.append((prev, sum(acc) / len(acc)))
+    for _, group in itertools.groupby(series, key=lambda p: (p[0] - 1) // window):
+        g = list(group)
+        out.append((g[-1][0], sum(v for _, v in g) / len(g)))
     return out
 
 
